@@ -113,3 +113,5 @@ PRE_UNSCREW_POSE = {
 }
 # Finger closure (each finger's travel) holding the bottle body and the cap.
 FINGER_CLOSED_ON = {"left": FINGER_TRAVEL_M - BOTTLE_RADIUS_M, "right": FINGER_TRAVEL_M - CAP_RADIUS_M}
+# Joints that do not move while unscrewing: welded at the Fig. 9 pose in the lean task scenes.
+IDLE_TASK_JOINTS = (TORSO_JOINT, *HEAD_JOINTS, *FINGER_JOINTS["left"], *FINGER_JOINTS["right"])

@@ -8,7 +8,6 @@ import mujoco
 import numpy as np
 
 from assets import constants as C
-from assets import robot
 
 
 @dataclasses.dataclass(frozen=True)
@@ -44,7 +43,8 @@ class SceneIds:
 
 def _arm(model: mujoco.MjModel, side: str) -> ArmIds:
     joints = [model.joint(j) for j in C.ARM_JOINTS[side]]
-    fingers = [model.joint(j) for j in C.FINGER_JOINTS[side]]
+    names = {model.joint(j).name for j in range(model.njnt)}
+    fingers = [model.joint(j) for j in C.FINGER_JOINTS[side] if j in names]  # none in lean scenes
     force = model.sensor(C.FORCE_SENSOR[side])
     torque = model.sensor(C.TORQUE_SENSOR[side])
     return ArmIds(
@@ -53,8 +53,8 @@ def _arm(model: mujoco.MjModel, side: str) -> ArmIds:
         ctrl=np.array([model.actuator(f"{j}_pos").id for j in C.ARM_JOINTS[side]]),
         q_low=np.array([j.range[0] for j in joints]),
         q_high=np.array([j.range[1] for j in joints]),
-        finger_qpos=np.array([j.qposadr[0] for j in fingers]),
-        finger_ctrl=np.array([model.actuator(f"{j}_pos").id for j in C.FINGER_JOINTS[side]]),
+        finger_qpos=np.array([j.qposadr[0] for j in fingers], int),
+        finger_ctrl=np.array([model.actuator(f"{j.name}_pos").id for j in fingers], int),
         grasp_body=model.body(C.GRASP_FRAME[side]).id,
         ft_site=model.site(C.FT_SITE[side]).id,
         force_adr=int(force.adr[0]),
@@ -77,7 +77,7 @@ def scene_ids(model: mujoco.MjModel) -> SceneIds:
     return SceneIds(
         left=_arm(model, "left"),
         right=_arm(model, "right"),
-        actuated_qpos=np.array([model.joint(j).qposadr[0] for j in robot.actuated_joints()]),
+        actuated_qpos=model.jnt_qposadr[model.actuator_trnid[:, 0]].copy(),
         cap_slide_qpos=None if slide is None else int(slide.qposadr[0]),
         cap_hinge_qpos=None if hinge is None else int(hinge.qposadr[0]),
         cap_hinge_dof=None if hinge is None else int(hinge.dofadr[0]),

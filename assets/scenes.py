@@ -47,12 +47,14 @@ def _quat_from_mat(mat: np.ndarray) -> np.ndarray:
 
 
 def _pose_qpos(model: mujoco.MjModel, pose: dict[str, float]) -> np.ndarray:
+    joints = {model.joint(j).name for j in range(model.njnt)}
     qpos = model.qpos0.copy()
-    robot.set_qpos_by_name(model, qpos, pose)
+    robot.set_qpos_by_name(model, qpos, {k: v for k, v in pose.items() if k in joints})
     fingers_pose = pose is C.PRE_UNSCREW_POSE
     for side in C.SIDES:
         for j in C.FINGER_JOINTS[side]:
-            qpos[model.joint(j).qposadr[0]] = C.FINGER_CLOSED_ON[side] if fingers_pose else 0.0
+            if j in joints:  # welded in lean scenes
+                qpos[model.joint(j).qposadr[0]] = C.FINGER_CLOSED_ON[side] if fingers_pose else 0.0
     return qpos
 
 
@@ -113,8 +115,34 @@ def _add_light_and_floor(spec: mujoco.MjSpec) -> None:
     spec.worldbody.add_light(name="front", pos=[2.0, 0.5, 2.0], dir=[-1, -0.2, -0.8], diffuse=[0.4, 0.4, 0.4])
 
 
-def unscrew_spec(with_bottle: bool, pitch_m_per_rad: float = C.NOMINAL_PITCH_M_PER_RAD) -> mujoco.MjSpec:
-    """Fig. 9 scene for MJX (no contacts, no meshes), with keyframe `pre_unscrew`."""
+def _freeze_joints(spec: mujoco.MjSpec, qpos: np.ndarray, joints: tuple[str, ...]) -> None:
+    """Weld `joints` at their values in `qpos`: each child body keeps its pose, the joint and
+    its actuator go (a smaller model with the same kinematics at that configuration)."""
+    model = spec.compile()
+    data = mujoco.MjData(model)
+    data.qpos[:] = qpos
+    mujoco.mj_kinematics(model, data)
+    for name in joints:
+        body = model.jnt_bodyid[model.joint(name).id]
+        parent = model.body_parentid[body]
+        R_parent = data.xmat[parent].reshape(3, 3)
+        local = spec.body(model.body(body).name)
+        local.pos = R_parent.T @ (data.xpos[body] - data.xpos[parent])
+        local.quat = _quat_from_mat(R_parent.T @ data.xmat[body].reshape(3, 3))
+        spec.delete(spec.actuator(f"{name}_pos"))
+        spec.delete(spec.joint(name))
+
+
+def unscrew_spec(with_bottle: bool, pitch_m_per_rad: float = C.NOMINAL_PITCH_M_PER_RAD,
+                 lean: bool = False) -> mujoco.MjSpec:
+    """Fig. 9 scene for MJX (no contacts, no meshes), with keyframe `pre_unscrew`.
+
+    `lean` welds the joints that stay still while unscrewing (`C.IDLE_TASK_JOINTS`: torso, head,
+    fingers) at the Fig. 9 pose and drops the robot's joint friction and joint limits (the
+    position actuators' control ranges and the IK's clipping keep the arms inside them):
+    23 -> 16 dofs and no robot constraint rows, the same kinematics at that pose, and about
+    half the physics cost in MJX.
+    """
     spec = robot.build_robot_spec(collision="none")
     _add_light_and_floor(spec)
     model = spec.compile()
@@ -137,6 +165,12 @@ def unscrew_spec(with_bottle: bool, pitch_m_per_rad: float = C.NOMINAL_PITCH_M_P
         rel_quat = _quat_from_mat(R_r.T)  # cap axes = world axes
         weld.data[:11] = [0, 0, 0, *rel_pos, *rel_quat, 1.0]
         weld.solref = [0.01, 1.0]
+    if lean:
+        _freeze_joints(spec, _pose_qpos(spec.compile(), C.PRE_UNSCREW_POSE), C.IDLE_TASK_JOINTS)
+        for joint in spec.joints:
+            if joint.name not in (C.CAP_SLIDE_JOINT, C.CAP_HINGE_JOINT):
+                joint.frictionloss = 0.0
+                joint.limited = mujoco.mjtLimited.mjLIMITED_FALSE
     spec.add_key(name="pre_unscrew", qpos=_pose_qpos(spec.compile(), C.PRE_UNSCREW_POSE).tolist())
     return spec
 
@@ -176,12 +210,17 @@ def full_task_spec(bottle_xy: tuple[float, float] = C.FULL_TASK_BOTTLE_XY_M,
 
 
 @functools.lru_cache(maxsize=None)
-def load(name: str) -> mujoco.MjModel:
-    """Compiled scene by name (cached; do not mutate the returned model, copy it)."""
+def load(name: str, lean: bool = False) -> mujoco.MjModel:
+    """Compiled scene by name (cached; do not mutate the returned model, copy it).
+
+    `lean` (task scenes only) is `unscrew_spec`'s smaller model for the MJX env and its twin.
+    """
+    if lean and name not in ("unscrew", "unscrew_thread"):
+        raise ValueError(f"lean applies to the task scenes 'unscrew' and 'unscrew_thread', not {name!r}")
     if name == "unscrew":
-        return unscrew_spec(with_bottle=False).compile()
+        return unscrew_spec(with_bottle=False, lean=lean).compile()
     if name == "unscrew_thread":
-        return unscrew_spec(with_bottle=True).compile()
+        return unscrew_spec(with_bottle=True, lean=lean).compile()
     if name == "full_task":
         return full_task_spec().compile()
     raise ValueError(f"unknown scene {name!r}; expected one of {SCENES}")

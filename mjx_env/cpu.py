@@ -67,7 +67,7 @@ class UnscrewSim:
     def __init__(self, scene: str = "unscrew", cfg: T.TaskConfig | None = None):
         self.cfg = T.check_scene(scene, cfg or T.TaskConfig())
         self.scene = scene
-        self.model = scenes.load(scene).__copy__()
+        self.model = scenes.load(scene, lean=self.cfg.lean_scene).__copy__()
         self.cfg.apply_to_model(self.model)
         self.data = mujoco.MjData(self.model)
         self._ik_data = mujoco.MjData(self.model)

@@ -124,6 +124,10 @@ class TaskConfig:
     Newton steps already match the CPU twin (which keeps `solver_iterations`) to 1e-4 rad."""
     mjx_ls_iterations: int = 8
     """Line-search iterations in the MJX env."""
+    lean_scene: bool = True
+    """Task scene with the idle joints (torso, head, fingers) welded at the Fig. 9 pose and no
+    robot joint friction or limits (`assets.scenes.unscrew_spec(lean=True)`): 16 instead of 23
+    dofs, same kinematics, about half the physics cost. False keeps the full robot."""
     max_episode_steps: int = 100
     """Truncation limit in control steps."""
     success_tol_rad: float = 0.05

@@ -31,7 +31,7 @@ class UnscrewEnv(Env):
     def __init__(self, scene: str = "unscrew", cfg: T.TaskConfig | None = None):
         self.cfg = T.check_scene(scene, cfg or T.TaskConfig())
         self.scene = scene
-        mj_model = scenes.load(scene).__copy__()
+        mj_model = scenes.load(scene, lean=self.cfg.lean_scene).__copy__()
         self.cfg.apply_to_model(mj_model)
         self.mj_model = mj_model
         self.ids = I.scene_ids(mj_model)

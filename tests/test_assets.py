@@ -95,3 +95,23 @@ def test_pre_unscrew_pose_places_grasp_frames():
     assert d.body(C.GRASP_FRAME["right"]).xmat.reshape(3, 3)[2, 0] < -0.999
     # Weld and thread hold at the keyframe.
     assert np.all(np.abs(d.efc_pos[: d.ne]) < 1e-6)
+
+
+@pytest.mark.parametrize("name", ["unscrew", "unscrew_thread"])
+def test_lean_task_scene_keeps_the_fig9_kinematics(name):
+    full, lean = scenes.load(name), scenes.load(name, lean=True)
+    poses = []
+    for m in (full, lean):
+        d = mujoco.MjData(m)
+        mujoco.mj_resetDataKeyframe(m, d, m.key("pre_unscrew").id)
+        mujoco.mj_forward(m, d)
+        poses.append([(d.body(C.GRASP_FRAME[s]).xpos.copy(), d.body(C.GRASP_FRAME[s]).xmat.copy()) for s in C.SIDES])
+    for (p_f, R_f), (p_l, R_l) in zip(*poses):
+        assert np.allclose(p_f, p_l, atol=1e-9) and np.allclose(R_f, R_l, atol=1e-9)
+    names = {lean.joint(i).name for i in range(lean.njnt)}
+    assert not names & set(C.IDLE_TASK_JOINTS) and set(C.ARM_JOINTS["left"]) <= names
+    assert lean.nv == full.nv - len(C.IDLE_TASK_JOINTS) and lean.nu == 14
+    robot_dofs = [lean.jnt_dofadr[i] for i in range(lean.njnt) if lean.joint(i).name in set(C.ARM_JOINTS["left"])]
+    assert np.all(lean.dof_frictionloss[robot_dofs] == 0) and not lean.jnt_limited[lean.joint(C.ARM_JOINTS["left"][0]).id]
+    with pytest.raises(ValueError, match="lean"):
+        scenes.load("full_task", lean=True)
