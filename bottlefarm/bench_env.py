@@ -1,8 +1,8 @@
 """`bottlefarm bench env`: control and physics steps/s of the MJX env vs bare `mjx.step`.
 
 For each batch size: compile time and rate of `jit(vmap(env.step))`, and in the same process
-the rate of `jit(vmap(n_substeps x mjx.step))` on the same model, so the env's overhead
-(IK, force control, observation) is a ratio. Writes JSON (default `results/bench/env.json`).
+the rate of `jit(vmap(n_substeps x mjx.step))` on the same model with the arm targets moving
+as in the env, so the env's overhead (IK, force control, observation) is a ratio. Writes JSON (default `results/bench/env.json`).
 """
 
 from __future__ import annotations
@@ -32,8 +32,8 @@ def _time(fn, args, n_steps):
 
 
 def main(env_name: str = "unscrew_thread", batch_sizes=(1024, 4096, 16384, 32768), n_steps: int = 20,
-         out: str = "results/bench/env.json") -> dict:
-    env = mjx_env.make(env_name)
+         out: str = "results/bench/env.json", overrides: dict | None = None) -> dict:
+    env = mjx_env.make(env_name, **(overrides or {}))
     n_sub = env.cfg.n_substeps
     dev = jax.devices()[0]
     rows = []
@@ -45,12 +45,18 @@ def main(env_name: str = "unscrew_thread", batch_sizes=(1024, 4096, 16384, 32768
         env_compile, env_dt = _time(step, (state, action), n_steps)
 
         model = env.mjx_model
+        # Bare physics moves the arms as the env does (each control step adds the first IK
+        # increment to the targets): resting arms would let the solver exit early and make
+        # the comparison unfair to the env.
+        moved = step(state, action).pipeline_state
+        d_ctrl = moved.ctrl - state.pipeline_state.ctrl
 
-        def physics(d):
+        def physics(d, d_ctrl):
+            d = d.replace(ctrl=d.ctrl + d_ctrl)
             return jax.lax.fori_loop(0, n_sub, lambda _, dd: mjx.step(model, dd), d)
 
         bare = jax.jit(jax.vmap(physics))
-        bare_compile, bare_dt = _time(bare, (state.pipeline_state,), n_steps)
+        bare_compile, bare_dt = _time(bare, (state.pipeline_state, d_ctrl), n_steps)
         row = {
             "num_worlds": n,
             "env_compile_s": env_compile,
@@ -75,6 +81,8 @@ def _write(out, env_name, n_sub, dev, n_steps, rows, env=None) -> dict:
         "env": env_name,
         "n_substeps": n_sub,
         "mjx_solver_iterations": None if env is None else [env.cfg.mjx_solver_iterations, env.cfg.mjx_ls_iterations],
+        "lean_scene": None if env is None else env.cfg.lean_scene,
+        "nv": None if env is None else env.mj_model.nv,
         "device": dev.device_kind,
         "platform": dev.platform,
         "jax": jax.__version__,

@@ -144,12 +144,30 @@ def _bench(args: argparse.Namespace) -> int:
     if args.what == "env":
         from bottlefarm import bench_env
 
-        bench_env.main(
-            env_name=args.env, batch_sizes=args.batch_sizes, n_steps=args.steps,
-            out=args.out or "results/bench/env.json",
-        )
+        try:
+            overrides = _task_sets(args.set or [])
+            bench_env.main(
+                env_name=args.env, batch_sizes=args.batch_sizes, n_steps=args.steps,
+                out=args.out or "results/bench/env.json", overrides=overrides,
+            )
+        except ValueError as e:
+            print(f"bottlefarm bench env: {e}", file=sys.stderr)
+            return 2
         return 0
     raise SystemExit(f"unknown benchmark {args.what!r}")
+
+
+def _task_sets(sets: list[str]) -> dict:
+    """`KEY=VALUE` strings -> task-config overrides (values parsed as YAML)."""
+    import yaml
+
+    out = {}
+    for item in sets:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise ValueError(f"--set expects KEY=VALUE, got {item!r}")
+        out[key.strip()] = yaml.safe_load(value)
+    return out
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -206,7 +224,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--out", default=None,
                    help="output JSON path (default results/bench/env.json or farm.json)")
     b.add_argument("--config", default="configs/paper.yaml", help="farm: sweep config to time")
-    b.add_argument("--set", action="append", metavar="KEY=VALUE", help="farm: config override")
+    b.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="farm: sweep config override; env: task config override (e.g. mjx_solver_iterations=4)")
     b.add_argument("--runs", type=int, default=None, help="farm: runs (default: the config's)")
     b.add_argument("--timesteps", type=int, default=None,
                    help="farm: env steps per run (default: the config's)")
