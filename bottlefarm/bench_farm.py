@@ -64,6 +64,29 @@ def time_farm(cfg: SweepConfig) -> dict[str, Any]:
     }
 
 
+def train_farm(cfg: SweepConfig) -> dict[str, Any]:
+    """`bottlefarm train` of the sweep into `cfg.out_dir` (metrics, checkpoints), timed from
+    its status.json: the same programs as `time_farm`, plus the per-chunk result writes."""
+    import jax
+
+    from train.loop import run_sweep
+
+    status = run_sweep(cfg)
+    call = status["this_call"]
+    steps = cfg.n_runs * cfg.n_updates * cfg.ppo.samples_per_update
+    final = [v for v in status["ep_rew_mean_last"] if v is not None]
+    dev = jax.devices()[0]
+    return {
+        "n_runs": cfg.n_runs, "timesteps_per_run": cfg.total_timesteps, "n_updates": cfg.n_updates,
+        "chunk_updates": cfg.chunk_updates, "env_steps": steps, "compile_s": call["compile_s"],
+        "train_s": call["train_s"], "wall_s": call["wall_s"], "env_steps_per_s": steps / call["train_s"],
+        "final_ep_rew_mean": float(np.mean(final)) if final else float("nan"),
+        "failed_runs": len(status["failed_runs"]), "results": str(cfg.out_dir),
+        "devices": len(jax.devices()), "device": dev.device_kind, "platform": dev.platform,
+        "jax": jax.__version__,
+    }
+
+
 def _sb3_worker(env_name: str, overrides: dict, ppo: dict, steps: int, seed: int) -> dict:
     """One SB3 PPO run on the CPU twin for `steps` env steps (runs in a spawned process)."""
     import torch
@@ -118,31 +141,43 @@ def time_sb3(cfg: SweepConfig, steps: int, procs: int) -> dict[str, Any]:
 
 def main(config: str = "configs/paper.yaml", sets: Sequence[str] = (), runs: int | None = None,
          timesteps: int | None = None, sb3_steps: int = 4096, sb3_procs: int | None = None,
-         out: str = "results/bench/farm.json") -> dict[str, Any]:
+         out: str = "results/bench/farm.json", results_out: str | None = None,
+         sb3: bool = True) -> dict[str, Any]:
+    """Time the farm (and SB3 unless `sb3` is False); with `results_out` the farm trains for
+    real into that folder (as `bottlefarm train --out`), so the timed study is also kept."""
     sets = list(sets)
     if runs is not None:
         sets.append(f"n_runs={runs}")
     if timesteps is not None:
         sets.append(f"total_timesteps={timesteps}")
+    if results_out is not None:
+        sets.append(f"out={results_out}")
     cfg = load_sweep(config, sets)  # fails on a bad config before any compile
     procs = sb3_procs or os.cpu_count() or 1
     print(f"farm: {cfg.n_runs} runs x {cfg.total_timesteps} steps of {cfg.env}", flush=True)
-    farm = time_farm(cfg)
-    print(f"  compile {farm['compile_s']:.1f}s (+ init {farm['init_s']:.1f}s), train "
+    farm = train_farm(cfg) if results_out is not None else time_farm(cfg)
+    print(f"  compile {farm['compile_s']:.1f}s, wall {farm['wall_s']:.1f}s, train "
           f"{farm['train_s']:.1f}s, {farm['env_steps_per_s']:.0f} env steps/s", flush=True)
-    print(f"sb3: {sb3_steps} steps per process, alone and {procs} in parallel", flush=True)
-    sb3 = time_sb3(cfg, sb3_steps, procs)
-    print(f"  alone {sb3['alone']['env_steps_per_s']:.0f} steps/s, {procs} procs "
-          f"{sb3['parallel']['env_steps_per_s']:.0f} steps/s; study extrapolated "
-          f"{sb3['study_s_extrapolated'] / 3600:.2f} h", flush=True)
     result = {
         "benchmark": "farm", "config": str(config), "sets": sets, "sweep": cfg.to_dict(),
-        "host": platform.node(), "cpu_count": os.cpu_count(), "farm": farm, "sb3": sb3,
-        "farm_speedup_vs_sb3_parallel": farm["env_steps_per_s"] / sb3["parallel"]["env_steps_per_s"],
+        "host": platform.node(), "cpu_count": os.cpu_count(), "farm": farm,
         "study_farm_wall_s": farm["wall_s"],
     }
     path = pathlib.Path(out)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(result, indent=2))
+    path.write_text(json.dumps(result, indent=2))  # kept if the SB3 part is killed
+    if sb3:
+        print(f"sb3: {sb3_steps} steps per process, alone and {procs} in parallel", flush=True)
+        base = time_sb3(cfg, sb3_steps, procs)
+        print(f"  alone {base['alone']['env_steps_per_s']:.0f} steps/s, {procs} procs "
+              f"{base['parallel']['env_steps_per_s']:.0f} steps/s; study extrapolated "
+              f"{base['study_s_extrapolated'] / 3600:.2f} h", flush=True)
+        result |= {
+            "sb3": base,
+            "farm_speedup_vs_sb3_parallel": farm["env_steps_per_s"] / base["parallel"]["env_steps_per_s"],
+            "farm_speedup_vs_sb3_alone": farm["env_steps_per_s"] / base["alone"]["env_steps_per_s"],
+            "study_speedup_vs_sb3_parallel": base["study_s_extrapolated"] / farm["wall_s"],
+        }
+        path.write_text(json.dumps(result, indent=2))
     print(f"wrote {path}")
     return result

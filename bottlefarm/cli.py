@@ -136,7 +136,8 @@ def _bench(args: argparse.Namespace) -> int:
         try:
             bench_farm.main(config=args.config, sets=args.set or [], runs=args.runs,
                             timesteps=args.timesteps, sb3_steps=args.sb3_steps,
-                            sb3_procs=args.sb3_procs, out=args.out or "results/bench/farm.json")
+                            sb3_procs=args.sb3_procs, out=args.out or "results/bench/farm.json",
+                            results_out=args.results_out, sb3=not args.no_sb3)
         except SweepConfigError as e:
             print(f"bottlefarm bench farm: {e}", file=sys.stderr)
             return 2
@@ -229,6 +230,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--runs", type=int, default=None, help="farm: runs (default: the config's)")
     b.add_argument("--timesteps", type=int, default=None,
                    help="farm: env steps per run (default: the config's)")
+    b.add_argument("--results-out", default=None, metavar="DIR",
+                   help="farm: train for real into DIR (metrics, checkpoints) while timing")
+    b.add_argument("--no-sb3", action="store_true", help="farm: skip the SB3 baseline")
     b.add_argument("--sb3-steps", type=int, default=4096,
                    help="farm: env steps each SB3 process trains for its timing")
     b.add_argument("--sb3-procs", type=int, default=None,
