@@ -8,6 +8,11 @@ with the gripper, then an SBL path (bottle attached) to the Fig. 9 pre-unscrew p
 predicted from the bottle's known translation since detection (as the paper does), the right
 arm plans to a pre-grasp beside it, moves in, and (after K_b calibration, in `pipeline.run`)
 closes on it.
+
+The approach, the lift and the move in to the cap keep the grasp frame on a straight line
+(`motion.move_linear`), so the open fingers never brush the bottle or the cap: the bottle is
+then closed on where perception saw it, centred in the fingers, and the translation-only cap
+prediction stays within about 1 mm over the placement range.
 """
 
 from __future__ import annotations
@@ -39,6 +44,14 @@ class PickConfig:
     arm's reach and the elbow meets the head)."""
     pre_grasp_rise_m: float = 0.01
     """Right pre-grasp height above the cap centre."""
+    linear_step_m: float = 0.02
+    """Waypoint spacing of the straight grasp-frame moves (pick approach and lift, cap
+    approach). A single joint-space segment from the pre-pick pose bowed 11 mm sideways and
+    15 mm down over the 12 cm approach, past the 8 mm between an open finger and the bottle:
+    the finger pushed the bottle up to 10 mm before the grasp, so it sat off-centre in the
+    hand and the cap predicted from the gripper's translation was up to 8 mm off."""
+    linear_max_joint_step_rad: float = 0.3
+    """Largest joint change between two waypoints of a straight move (more: an IK branch change)."""
     follow_tol_m: float = 0.01
     """The lifted bottle must rise with the gripper to within this."""
     plan_timeout_s: float = 20.0
@@ -58,10 +71,22 @@ def fig9_rotations() -> dict[str, np.ndarray]:
     return {s: kin.frame_pose(q, C.GRASP_FRAME[s]).rotation.copy() for s in C.SIDES}
 
 
-def _ik(side, xyz, R, model, data, seed_pose: dict | None = None, allowed=(), clearance_m=0.01) -> np.ndarray:
+def pick_rotation() -> np.ndarray:
+    """[3, 3] left grasp-frame orientation of the pick: the Fig. 9 one turned 90 degrees about
+    the vertical, so the gripper approaches along +x with its fingers horizontal."""
+    return task.rot_z(np.pi / 2) @ fig9_rotations()["left"]
+
+
+def _checker(side, model, data, allowed=(), clearance_m=0.01, attached=None) -> collision.ArmCollisionChecker:
+    """The planner's collision checker for `side` in the current scene."""
+    return collision.ArmCollisionChecker(model, side, data.qpos.copy(), clearance_m=clearance_m,
+                                         allowed_bodies=allowed, attached_body=attached)
+
+
+def _ik(side, xyz, R, model, data, seed_pose: dict | None = None, allowed=(), clearance_m=0.01,
+        attached=None) -> np.ndarray:
     """IK for a collision-free arm configuration (the planner's checker, same clearance)."""
-    checker = collision.ArmCollisionChecker(model, side, data.qpos.copy(), clearance_m=clearance_m,
-                                            allowed_bodies=allowed)
+    checker = _checker(side, model, data, allowed, clearance_m, attached)
     q_seed = grasp.pin_q(model, data)
     if seed_pose is not None:
         kin = kinematics.load()
@@ -73,26 +98,42 @@ def _ik(side, xyz, R, model, data, seed_pose: dict | None = None, allowed=(), cl
         raise PickError(f"no IK solution for the {side} gripper at {np.round(xyz, 3).tolist()}: {exc}") from exc
 
 
+def _linear(side, q_goal, R, model, data, cfg: PickConfig, on_step, allowed=(), attached=None) -> motion.Executed:
+    """To `q_goal` with the grasp frame on a straight line (`motion.move_linear`), every waypoint
+    penetration-free (near the bottle, the table and the torso: no clearance, as the grasp
+    poses themselves)."""
+    checker = _checker(side, model, data, allowed, clearance_m=0.0, attached=attached)
+    try:
+        return motion.move_linear(model, data, side, q_goal, R, step_m=cfg.linear_step_m,
+                                  max_joint_step_rad=cfg.linear_max_joint_step_rad, checker=checker, on_step=on_step)
+    except ik.IKError as exc:
+        raise PickError(f"no straight {side} gripper path: {exc}") from exc
+
+
 def pick_bottle(model, data, bottle_xyz: np.ndarray, cfg: PickConfig = PickConfig(), on_step=None) -> PickResult:
     """Left arm: pre-pick, approach, close, lift, carry to the Fig. 9 pose."""
     ids = I.scene_ids(model)
     bottle = model.body(C.BOTTLE).id
-    R = task.rot_z(np.pi / 2) @ fig9_rotations()["left"]  # approach along +x
+    R = pick_rotation()
     bottle_xyz = np.asarray(bottle_xyz, float)
     motions = []
     data.ctrl[ids.left.finger_ctrl] = 0.0
-    pre = _ik("left", bottle_xyz - [cfg.approach_offset_m, 0, 0], R, model, data)
+    # Seeded at the Fig. 9 pose: the wrist then starts on the branch it carries the bottle to
+    # (from `home`, bottles at y = 0.15 m got a flipped wrist, and the carry's 200-degree wrist
+    # turn rolled the bottle 1.5 degrees in the fingers: the cap predicted 3.5 mm off).
+    pre = _ik("left", bottle_xyz - [cfg.approach_offset_m, 0, 0], R, model, data, seed_pose=C.PRE_UNSCREW_POSE)
     motions.append(motion.move(model, data, "left", pre, timeout_s=cfg.plan_timeout_s, on_step=on_step))
     at = _ik("left", bottle_xyz, R, model, data, allowed=(C.BOTTLE,), clearance_m=0.0)
-    motions.append(motion.move(model, data, "left", at, plan=False, on_step=on_step))
+    motions.append(_linear("left", at, R, model, data, cfg, on_step, allowed=(C.BOTTLE,)))
     # What the robot knows of the bottle's motion from here on: its own grasp frame (FK).
     kin = kinematics.load()
     grasp_at = kin.frame_pose(grasp.pin_q(model, data, kin), C.GRASP_FRAME["left"]).copy()
     grasp._close(model, data, ids.left, C.FINGER_CLOSED_ON["left"], grasp.GraspConfig().left_beyond_contact_m,
                  grasp.GraspConfig())
     z0 = data.xpos[bottle][2]
-    up = _ik("left", bottle_xyz + [0, 0, cfg.lift_m], R, model, data, allowed=(C.BOTTLE,))
-    motions.append(motion.move(model, data, "left", up, plan=False, on_step=on_step))
+    # 1 cm clear of everything with the bottle in hand: the carry's planner starts here.
+    up = _ik("left", grasp_at.translation + [0, 0, cfg.lift_m], R, model, data, attached=C.BOTTLE)
+    motions.append(_linear("left", up, R, model, data, cfg, on_step, attached=C.BOTTLE))
     rose = data.xpos[bottle][2] - z0
     if abs(rose - cfg.lift_m) > cfg.follow_tol_m:
         raise PickError(f"grasp not verified: the gripper rose {cfg.lift_m * 100:.0f} cm but the bottle "
@@ -103,7 +144,8 @@ def pick_bottle(model, data, bottle_xyz: np.ndarray, cfg: PickConfig = PickConfi
     # The paper predicts the cap from the bottle's known translation: here the translation of
     # the gripper holding it (FK). (Applying the gripper's full rigid motion, its 90 degree
     # turn included, predicted worse: 1-5 mm and once 79 mm off against 0.4-3 mm, since small
-    # tilts of the gripper swing the cap 0.1 m above the grasp point.)
+    # tilts of the gripper swing the cap 0.1 m above the grasp point. That was with the
+    # joint-space approach knocking the bottle; with straight moves translation is 0.2-1.2 mm off.)
     grasp_now = kin.frame_pose(grasp.pin_q(model, data, kin), C.GRASP_FRAME["left"])
     return PickResult(motions=motions, bottle_translation_m=grasp_now.translation - grasp_at.translation)
 
@@ -132,7 +174,7 @@ def reach_cap(model, data, cap_detected_xyz: np.ndarray, translation_m: np.ndarr
     bottle = model.body(C.BOTTLE).id
     held0 = grasp.frame_in(data, ids.left.grasp_body, bottle)[0]
     moves = [motion.move(model, data, "right", pre, timeout_s=cfg.plan_timeout_s, clearance_m=0.0, on_step=on_step)]
-    moves.append(motion.move(model, data, "right", at, plan=False, on_step=on_step))
+    moves.append(_linear("right", at, R, model, data, cfg, on_step, allowed=(C.CAP,)))
     moved = np.linalg.norm(grasp.frame_in(data, ids.left.grasp_body, bottle)[0] - held0)
     if moved > cfg.follow_tol_m:
         raise PickError(f"the right arm knocked the bottle {moved * 1e3:.1f} mm in the left gripper on its way to the cap")

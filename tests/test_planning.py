@@ -14,7 +14,7 @@ import pytest
 
 from assets import constants as C
 from assets import scenes
-from pipeline import collision, ik, planning, trajectory
+from pipeline import collision, ik, kinematics, motion, pick, planning, trajectory
 
 BOTTLE_XYZ = np.array([*C.FULL_TASK_BOTTLE_XY_M, C.TABLE_HEIGHT_M + C.BOTTLE_BODY_HEIGHT_M / 2])
 PRE_GRASP = BOTTLE_XYZ + [-0.12, 0.0, 0.0]  # 12 cm in front of the bottle, over the table
@@ -187,6 +187,57 @@ def test_a_process_that_plans_exits_cleanly():
     out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr[-2000:]
     assert "planned" in out.stdout
+
+
+# ----------------------------------------------------------------------------- straight lines
+
+def _grasp_xyz(side, q_nq, q_arms) -> np.ndarray:
+    """[N, 3] grasp frame positions (Pinocchio FK) with the arm at each row of `q_arms` [N, 7]."""
+    kin = kinematics.load()
+    q = q_nq.copy()
+    out = []
+    for q_arm in q_arms:
+        q[ik.arm_q_index(side, kin)] = q_arm
+        out.append(kin.frame_pose(q, C.GRASP_FRAME[side]).translation.copy())
+    return np.asarray(out)
+
+
+def _off_line_m(xyz, a, b) -> float:
+    u = (b - a) / np.linalg.norm(b - a)
+    d = xyz - a
+    return float(np.linalg.norm(d - np.outer(d @ u, u), axis=1).max())
+
+
+def _dense(path, n=20):
+    s = np.linspace(0, 1, n)[:, None]
+    return np.concatenate([path[i] + s * (path[i + 1] - path[i]) for i in range(len(path) - 1)])
+
+
+def test_linear_path_keeps_the_pick_approach_on_its_line(left):
+    """The pick approach (fingers horizontal, open): a straight joint segment bows the grasp
+    frame off the line by more than the 8 mm between an open finger and the bottle; the
+    waypoint path stays on it within 1 mm and clear of the bottle."""
+    kin = kinematics.load()
+    R = pick.pick_rotation()
+    q = kin.q_from_named(scenes.HOME_POSE)
+    pre = ik.solve("left", PRE_GRASP, R, q_seed=q, accept=left["checker"].is_valid).q_arm
+    q[ik.arm_q_index("left", kin)] = pre
+    at = ik.solve("left", BOTTLE_XYZ, R, q_seed=q, config=ik.IKConfig(restarts=0)).q_arm
+    path = motion.linear_path("left", q, at, R, step_m=0.02, max_joint_step_rad=0.3, checker=left["bare"])
+    a, b = _grasp_xyz("left", q, [pre, at])
+    assert len(path) == 7 and np.allclose(path[0], pre) and np.allclose(path[-1], at)
+    assert left["bare"].first_invalid(path, DENSE_STEP_RAD) is None
+    assert _off_line_m(_grasp_xyz("left", q, _dense(path)), a, b) < 1e-3
+    assert _off_line_m(_grasp_xyz("left", q, _dense(_segment(pre, at))), a, b) > 5e-3
+
+
+def test_linear_path_refuses_a_branch_change(left):
+    kin = kinematics.load()
+    q = kin.q_from_named(scenes.HOME_POSE)
+    q[ik.arm_q_index("left", kin)] = left["pre_grasp"]
+    R = kin.frame_pose(q, C.GRASP_FRAME["left"]).rotation.copy()
+    with pytest.raises(ik.IKError, match="joint jump .* changed branch"):
+        motion.linear_path("left", q, left["home"], R, step_m=0.02, max_joint_step_rad=0.05)
 
 
 # ----------------------------------------------------------------------------- trajectory
