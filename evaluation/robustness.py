@@ -9,6 +9,10 @@ the env's `world_model(params)` reads in every `step` (reset's kinematics do not
 A deterministic policy in a noiseless world repeats one episode, so the grid env adds a little
 observation noise by default (`DEFAULT_ENV_OVERRIDES`) and the episodes of a cell differ.
 
+`--side real` runs the same grid in the CPU full-task unscrew stage instead (the "real"
+stand-in of `bottlefarm gap`: friction grasps that can slip, Z force control, realism
+defaults), one episode at a time, about 0.6 s each; it writes robustness_real.png / .json.
+
 Per cell: success rate and mean steps to goal (successful episodes). Writes
 `<out_dir>/robustness.png` (heatmaps side by side per policy, success on top and steps below,
 each policy's training DR range outlined) and `<out_dir>/robustness.json`.
@@ -107,6 +111,34 @@ def grid_episodes(params, pitch_m_per_rad: np.ndarray, friction_nm: np.ndarray, 
     return succ[:n], steps[:n]
 
 
+def real_grid_episodes(sb3_model, pitch_m_per_rad: np.ndarray, friction_nm: np.ndarray,
+                       seed: int = 0, tol_rad: float = 0.05) -> tuple[np.ndarray, np.ndarray, list[dict]]:
+    """The SB3 policy in the CPU full-task unscrew stage (friction grasps, Z force control and
+    `RealismConfig`'s defaults) with each world's pitch and friction `[N]`: (success `[N]`
+    bool, control steps to |pi - dtheta| < tol `[N]`, the step limit where never, and each
+    episode's realism draws).
+
+    Success is the stage's own: the cap left the thread with neither grasp slipping."""
+    import dataclasses as dc
+
+    from evaluation import gap
+    from evaluation.realism import RealismConfig
+
+    succ, steps, draws = np.zeros(len(pitch_m_per_rad), bool), np.zeros(len(pitch_m_per_rad), int), []
+    for i, (p, f) in enumerate(zip(pitch_m_per_rad, friction_nm)):
+        p_mm = float(p) / MM_PER_TURN_TO_M_PER_RAD
+        realism = dc.replace(RealismConfig(), pitch_ranges_mm_per_turn=((p_mm, p_mm),), friction_range_nm=(float(f), float(f)))
+        curves, records = gap.real_curves(sb3_model, 1, realism, seed + i)
+        draws.append(records[0]["realism_draws"])
+        hit = curves.steps_to_goal(tol_rad)[0]
+        succ[i] = bool(curves.success[0])
+        steps[i] = int(hit) if np.isfinite(hit) else REAL_STEP_LIMIT
+    return succ, steps, draws
+
+
+REAL_STEP_LIMIT = 100
+SIDES = ("sim", "real")
+
 _ACT = None
 
 
@@ -174,7 +206,7 @@ def plot_heatmaps(res: dict[str, Any], out: pathlib.Path) -> None:
             ax.set_xlabel("cap friction (N·m)")
             ax.set_ylabel("thread pitch (mm/turn)")
             fig.colorbar(im, ax=ax, fraction=0.046)
-    fig.suptitle(f"{ENV}, {res['episodes_per_cell']} episodes/cell\n(red dashed: training DR range; x: the one "
+    fig.suptitle(f"{res['env']}, {res['episodes_per_cell']} episodes/cell\n(red dashed: training DR range; x: the one "
                  "training world without DR)", fontsize=10)
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -185,8 +217,12 @@ def plot_heatmaps(res: dict[str, Any], out: pathlib.Path) -> None:
 def run_grid(policies_by_label: Mapping[str, str | pathlib.Path | policies.LoadedPolicy],
              pitches: Sequence[float] | None = None, frictions: Sequence[float] | None = None,
              out_dir: str | pathlib.Path | None = "results/gap", *, episodes: int = DEFAULT_EPISODES, seed: int = 0,
-             env_overrides: Mapping[str, Any] | None = None, batched=None, batch_size: int | None = None) -> dict[str, Any]:
+             env_overrides: Mapping[str, Any] | None = None, batched=None, batch_size: int | None = None,
+             side: str = "sim") -> dict[str, Any]:
     """Success rate and mean steps to goal of each policy over pitch (mm/turn) x friction (N*m).
+
+    `side`: "sim" (MJX `unscrew_thread`, batched) or "real" (the CPU full-task unscrew stage,
+    one episode at a time: the cap is held by friction, so it can slip; about 0.6 s each).
 
     `pitches`/`frictions`: the grid's values (default `grid_axes()`: 4 x 4 over 1.5-4.5 mm/turn
     x 0.05-1.0 N*m). `env_overrides`: TaskConfig overrides of `unscrew_thread` (default
@@ -207,18 +243,29 @@ def run_grid(policies_by_label: Mapping[str, str | pathlib.Path | policies.Loade
     pitch, fric, cell = world_table(P, F, episodes)
     loaded = {label: src if isinstance(src, policies.LoadedPolicy) else policies.load_policy(src)
               for label, src in policies_by_label.items()}  # fail on a bad path before the compile
+    if side not in SIDES:
+        raise ValueError(f"grid side={side!r}: expected one of {SIDES}")
     t0 = time.perf_counter()
-    if batched is None:
-        batched = make_batched(env_overrides, batch_size or len(pitch))
-    env = batched[0]
     res: dict[str, Any] = {
-        "env": ENV, "env_config": dataclasses.asdict(env.cfg),
         "pitches_mm_per_turn": P.tolist(), "frictions_nm": F.tolist(), "episodes_per_cell": episodes,
-        "max_episode_steps": env.cfg.max_episode_steps, "seed": seed, "policies": {},
+        "seed": seed, "side": side, "policies": {},
     }
+    if side == "sim":
+        if batched is None:
+            batched = make_batched(env_overrides, batch_size or len(pitch))
+        env = batched[0]
+        res |= {"env": ENV, "env_config": dataclasses.asdict(env.cfg), "max_episode_steps": env.cfg.max_episode_steps}
+    else:
+        from evaluation.realism import RealismConfig
+
+        res |= {"env": "CPU full-task unscrew stage", "realism": RealismConfig().to_dict(),
+                "max_episode_steps": REAL_STEP_LIMIT}
     for label, pol in loaded.items():
         t1 = time.perf_counter()
-        ok, steps = grid_episodes(pol.params, pitch, fric, batched, seed)
+        if side == "sim":
+            ok, steps = grid_episodes(pol.params, pitch, fric, batched, seed)
+        else:
+            ok, steps, _ = real_grid_episodes(pol.sb3, pitch, fric, seed)
         rate = np.zeros(P.size * F.size)
         mean_steps = np.full(P.size * F.size, np.nan)
         for c in range(rate.size):
@@ -237,8 +284,10 @@ def run_grid(policies_by_label: Mapping[str, str | pathlib.Path | policies.Loade
     res["wall_s"] = time.perf_counter() - t0
     if out_dir is not None:
         out_dir = pathlib.Path(out_dir)
-        plot_heatmaps(res, out_dir / "robustness.png")
-        (out_dir / "robustness.json").write_text(json.dumps(res, indent=2))
+        stem = "robustness" if side == "sim" else "robustness_real"
+        res["png"], res["json"] = f"{stem}.png", f"{stem}.json"
+        plot_heatmaps(res, out_dir / res["png"])
+        (out_dir / res["json"]).write_text(json.dumps(res, indent=2))
     return res
 
 
@@ -254,6 +303,8 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     p.add_argument("--frictions", type=int, default=DEFAULT_N, help="grid columns")
     p.add_argument("--episodes", type=int, default=DEFAULT_EPISODES, help="episodes per cell")
     p.add_argument("--batch-size", type=int, default=None, help="worlds per jitted step (default: all)")
+    p.add_argument("--side", choices=SIDES, default="sim",
+                   help="sim: MJX unscrew_thread (batched); real: the CPU full-task unscrew stage (grasps can slip)")
     p.add_argument("--out", default="results/gap")
     p.add_argument("--seed", type=int, default=0)
     return p
@@ -282,12 +333,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     from deploy.convert import CheckpointError
 
     try:
-        res = run_grid(pols, P, F, args.out, episodes=args.episodes, seed=args.seed, batch_size=args.batch_size)
+        res = run_grid(pols, P, F, args.out, episodes=args.episodes, seed=args.seed, batch_size=args.batch_size,
+                       side=args.side)
     except (CheckpointError, ValueError) as e:
         print(f"bottlefarm gap grid: {e}", file=sys.stderr)
         return 2
     print(json.dumps({k: {"overall_success_rate": v["overall_success_rate"]} for k, v in res["policies"].items()}, indent=2))
-    print(f"wrote {pathlib.Path(args.out) / 'robustness.png'}, {pathlib.Path(args.out) / 'robustness.json'}")
+    print(f"wrote {pathlib.Path(args.out) / res['png']}, {pathlib.Path(args.out) / res['json']}")
     return 0
 
 

@@ -162,3 +162,19 @@ def test_grid_covers_every_cell_and_writes_heatmaps(opening, thread_env, tmp_pat
     _, _, cell = robustness.world_table(np.array(P), np.array(F), 3)
     np.testing.assert_array_equal(np.bincount(cell), [3, 3, 3, 3])
     assert res["policies"]["zip"]["overall_success_rate"] == 1.0
+
+
+def test_real_side_grid_applies_each_cell_and_writes_its_own_files(opening, tmp_path):
+    pol, _ = opening
+    P, F = np.array([1.5, 4.5]), np.array([1.2])
+    pitch, fric, _ = robustness.world_table(P, F, 1)
+    ok, steps, draws = robustness.real_grid_episodes(pol.sb3, pitch, fric)
+    assert [d["pitch_mm_per_turn"] for d in draws] == pytest.approx(P.tolist())
+    assert [d["friction_nm"] for d in draws] == pytest.approx([1.2, 1.2])
+    # A steady opening action opens the gentle thread; steps count to the goal (or the limit).
+    assert ok[0] and 20 < steps[0] < robustness.REAL_STEP_LIMIT and (steps <= robustness.REAL_STEP_LIMIT).all()
+    res = robustness.run_grid({"zip": pol}, P, F, tmp_path, episodes=1, side="real")
+    assert (tmp_path / "robustness_real.png").stat().st_size > 10_000 and not (tmp_path / "robustness.png").exists()
+    assert np.array(res["policies"]["zip"]["success_rate"]).shape == (2, 1) and res["side"] == "real"
+    with pytest.raises(ValueError, match="side"):
+        robustness.run_grid({"zip": pol}, P, F, None, side="both")
