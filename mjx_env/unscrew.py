@@ -5,10 +5,13 @@ increments and (with the thread) the right wrist's force; damped-least-squares I
 Jacobians (joint limits, near-singular targets refused); `n_substeps` physics steps (or, in
 kinematic mode, the IK result applied and FK read); then the Eq. 3 observation and Eq. 5
 reward. Everything that varies per world (pitch, friction, noise keys) travels in the state,
-so thousands of worlds `vmap`.
+so thousands of worlds `vmap`; `reset(rng, dr)` takes the DR ranges as data too
+(`randomize.DRRanges`, from `dr_params`), so vmapped runs may randomize over different ranges.
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import jax
 import jax.numpy as jnp
@@ -96,9 +99,23 @@ class UnscrewEnv(Env):
             obs = obs + self.cfg.obs_noise * jax.random.normal(key, obs.shape)
         return obs
 
-    def reset(self, rng: jax.Array) -> State:
+    def dr_params(self, pitch_range_m_per_rad: tuple[float, float] | None = None,
+                  friction_range_nm: tuple[float, float] | None = None) -> randomize.DRRanges:
+        """The `dr` argument of `reset` for these ranges (None keeps the config's range).
+
+        Checked as the `TaskConfig` fields of the same names (a ValueError names the field).
+        Without the thread (`unscrew`) the draws land in `info` but do not change the physics.
+        """
+        overrides = {k: tuple(float(x) for x in v) for k, v in (
+            ("pitch_range_m_per_rad", pitch_range_m_per_rad),
+            ("friction_range_nm", friction_range_nm)) if v is not None}
+        return randomize.config_ranges(dataclasses.replace(self.cfg, **overrides))
+
+    def reset(self, rng: jax.Array, dr: randomize.DRRanges | None = None) -> State:
+        """A fresh episode; pitch and friction drawn from `dr` ([2] ranges, e.g. one run's,
+        from `dr_params`) or, when None, from the config's ranges (Brax's trainers)."""
         k_world, k_jit, k_obs, k_next = jax.random.split(rng, 4)
-        params = randomize.sample_world(k_world, self.cfg)
+        params = randomize.sample_world(k_world, self.cfg, dr)
         m = self.world_model(params)
         qpos = self._qpos0
         if self.cfg.init_jitter_rad > 0:

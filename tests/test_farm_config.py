@@ -46,6 +46,22 @@ def test_set_overrides_nested_keys_and_lists():
     assert cfg.out_dir == pathlib.Path("results/quick")
 
 
+def test_per_run_dr_ranges_resolve_per_run(tmp_path):
+    pitch = "pitch_ranges_m_per_rad=[[3.0e-4, 4.0e-4], [5.0e-4, 6.0e-4]]"
+    cfg = sweep.load_sweep(ROOT / "configs/paper.yaml", ["n_runs=2", pitch])
+    assert cfg.pitch_ranges_m_per_rad == ((3e-4, 4e-4), (5e-4, 6e-4))
+    # Run 1's own pitch range; friction, not set per run, stays the env's [0.1, 0.6].
+    assert sweep.dr_ranges(cfg, 1) == {"pitch_range_m_per_rad": [5e-4, 6e-4],
+                                       "friction_range_nm": [0.1, 0.6]}
+    assert sweep.dr_ranges(cfg)["pitch_range_m_per_rad"] == pytest.approx([3.1831e-4, 5.5704e-4])
+    assert sweep.run_dr_ranges(cfg) == [
+        {"pitch_range_m_per_rad": (3e-4, 4e-4), "friction_range_nm": (0.1, 0.6)},
+        {"pitch_range_m_per_rad": (5e-4, 6e-4), "friction_range_nm": (0.1, 0.6)}]
+    assert sweep.run_dr_ranges(sweep.load_sweep(ROOT / "configs/paper.yaml")) is None
+    sweep.save_resolved(cfg, tmp_path / "config.yaml")
+    assert sweep.load_sweep(tmp_path / "config.yaml") == cfg
+
+
 @pytest.mark.parametrize("sets, match", [
     (["n_run=3"], r"unknown sweep config key.*n_run.*allowed keys.*n_runs"),
     (["ppo.lr=0.1"], r"'ppo'.*unknown PPOConfig key.*lr.*learning_rate"),
@@ -60,6 +76,19 @@ def test_set_overrides_nested_keys_and_lists():
     (["env_overrides.friction_range_nm=[0.5, 0.1]"], r"friction_range_nm.*low <= high"),
     (["learning_rates=[1.0e-3]"], r"'learning_rates': needs one value per run \(n_runs=8\)"),
     (["ent_coefs=[0, 0, 0, 0, 0, 0, 0, -1]"], r"'ent_coefs': values must be >= 0"),
+    (["pitch_ranges_m_per_rad=[[3.0e-4, 4.0e-4]]"],
+     r"'pitch_ranges_m_per_rad': needs one \[low, high\] range per run \(n_runs=8\), got 1"),
+    (["n_runs=2", "friction_ranges_nm=[[0.1, 0.2], [0.5, 0.4]]"],
+     r"'friction_ranges_nm': run 1: low 0.5 > high 0.4"),
+    (["n_runs=1", "pitch_ranges_m_per_rad=[[0.0, 3.0e-4]]"],
+     r"'pitch_ranges_m_per_rad': run 0: low must be > 0"),
+    (["n_runs=1", "friction_ranges_nm=[[-0.1, 0.2]]"],
+     r"'friction_ranges_nm': run 0: low must be >= 0"),
+    (["n_runs=1", "friction_ranges_nm=[0.1, 0.2]"],
+     r"'friction_ranges_nm': run 0: expected a \[low, high\] pair, got 0.1"),
+    (["n_runs=1", "pitch_ranges_m_per_rad=[[3e-4, 4e-4]]"],
+     r"'pitch_ranges_m_per_rad': run 0: expected finite numbers.*write 3.0e-4"),
+    (["friction_ranges_nm=0.3"], r"'friction_ranges_nm': expected tuple or NoneType, got float"),
     (["name=a/b"], r"'name'"),
     (["chunk_updates"], r"--set expects key=value"),
 ])

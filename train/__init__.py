@@ -1,7 +1,9 @@
 """PPO training core: stable-baselines3's PPO maths in JAX, one pure function per run.
 
 `train/` knows the brax `Env` interface only (reset, step, action_size, State.obs/reward/done/
-info["truncation"]/info["success"]), never a particular robot.
+info["truncation"]/info["success"]), never a particular robot; per-run env data (e.g. DR
+ranges) is an opaque pytree passed as `reset(key, env_params)`, built by the env's
+`dr_params`.
 """
 
 from train.config import PPOConfig, PPOHParams

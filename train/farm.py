@@ -10,9 +10,13 @@ flagged in `failed` [n_slots] and its state frozen at its last finite value by a
 mask, so the other runs keep training in the same program.
 
 Runs differ in seed (run i starts from `fold_in(PRNGKey(seed), i)`, so run i is the same
-whatever `n_runs` or the device count), and in the traced hyperparameters of `PPOHParams`
-(per-run learning rate and entropy coefficient). They share the env, its DR ranges and every
-shape (n_envs, n_steps, network sizes): a different range or shape is a different sweep.
+whatever `n_runs` or the device count), in the traced hyperparameters of `PPOHParams`
+(per-run learning rate and entropy coefficient), and optionally in an opaque per-run
+`env_params` pytree (`TrainState.env_params`, given to every `env.reset(key, env_params)` of
+the run): the env builds it from the run's keyword arguments in `sweep.run_dr_ranges` with
+`env.dr_params(**kwargs)`, so this module knows no DR range by name. Without per-run ranges
+`env_params` is None and `env.reset(key)` is called, as before. Runs share the env and every
+shape (n_envs, n_steps, network sizes): a different shape is a different sweep.
 
 Devices: the runs axis is sharded with a `NamedSharding` over a 1-D mesh named 'runs' of all
 visible devices (`jax.devices()`). Runs are padded to a multiple of the device count with
@@ -41,7 +45,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from train import ppo
 from train.config import PPOHParams
-from train.sweep import SweepConfig, task_overrides
+from train.sweep import RUN_RANGE_KEYS, SweepConfig, run_dr_ranges, task_overrides
 
 MESH_AXIS = "runs"
 
@@ -59,16 +63,22 @@ class Farm:
     n_slots: int
     """Runs in the program: n_runs padded up to a multiple of the device count."""
     init_fn: Callable
-    """Jitted (keys [S, 2], hparams [S]) -> TrainState [S], on one device (then sharded)."""
+    """Jitted (keys [S, 2], hparams [S], env_params [S] or None) -> TrainState [S], on one
+    device (then sharded)."""
     chunk_fn: Callable
     """Jitted (state [S], failed [S] bool, n_updates static) -> (state, failed, metrics [S, n])."""
     compiled: dict = dataclasses.field(default_factory=dict)
     """Compiled chunk executables by n_updates (shared by the cached copies of this farm)."""
 
-    def run_inputs(self) -> tuple[jax.Array, PPOHParams]:
-        """Per-slot keys [S, 2] and hparams [S] (padding slots copy the last run), on host."""
+    def slot_runs(self) -> np.ndarray:
+        """The run each slot trains [S]: 0..n_runs-1, then copies of the last run."""
         n_runs, pad = self.cfg.n_runs, self.n_slots - self.cfg.n_runs
-        index = np.concatenate([np.arange(n_runs), np.full(pad, n_runs - 1)])
+        return np.concatenate([np.arange(n_runs), np.full(pad, n_runs - 1)])
+
+    def run_inputs(self) -> tuple[jax.Array, PPOHParams, Any]:
+        """Per-slot keys [S, 2], hparams [S] and env_params ([S] pytree, or None when the sweep
+        has no per-run env ranges); padding slots copy the last run; on host."""
+        index = self.slot_runs()
         base = jax.random.PRNGKey(self.cfg.seed)
         keys = jnp.stack([jax.random.fold_in(base, int(i)) for i in index])
         values = self.cfg.run_hparams()
@@ -76,7 +86,20 @@ class Farm:
         hparams = jax.tree_util.tree_map(lambda x: jnp.full((self.n_slots,), x), default)
         hparams = hparams.replace(**{
             name: jnp.asarray(np.asarray(v, np.float32)[index]) for name, v in values.items()})
-        return keys, hparams
+        return keys, hparams, self.run_env_params(index)
+
+    def run_env_params(self, index: np.ndarray) -> Any:
+        """`env.dr_params(**run_dr_ranges(cfg)[run])` stacked over the slots' runs `index` [S]
+        (None when the sweep has no per-run env ranges)."""
+        per_run = run_dr_ranges(self.cfg)
+        if per_run is None:
+            return None
+        if not hasattr(self.env, "dr_params"):
+            raise TypeError(f"{type(self.env).__name__} has no dr_params(**ranges), so the "
+                            f"sweep's per-run DR ranges cannot reach its reset; drop the sweep "
+                            f"keys {list(RUN_RANGE_KEYS)} or use an mjx_env env")
+        params = [self.env.dr_params(**per_run[int(i)]) for i in index]
+        return jax.tree_util.tree_map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *params)
 
     def init_state(self) -> tuple[ppo.TrainState, jax.Array]:
         """Fresh TrainState [S] and failed flags [S] (all False), sharded over 'runs'."""
@@ -145,13 +168,14 @@ def build_farm(cfg: SweepConfig, env: Any = None,
                devices: Sequence[jax.Device] | None = None) -> Farm:
     """The farm for `cfg` (env from `mjx_env.make(cfg.env, **cfg.env_overrides)` unless given).
 
-    Farms are cached per (env, PPO config, slots, devices), so sweeps of the same shapes in one
-    process (tests, resume) reuse the compiled programs; only the per-run inputs differ.
+    Farms are cached per (env, PPO config, slots, devices, per-run env ranges or not), so
+    sweeps of the same shapes in one process (tests, resume) reuse the compiled programs; only
+    the per-run inputs differ.
     """
     devices = tuple(devices) if devices is not None else tuple(jax.devices())
     n_slots = math.ceil(cfg.n_runs / len(devices)) * len(devices)
     env_key = id(env) if env is not None else (cfg.env, repr(sorted(task_overrides(cfg).items())))
-    key = (env_key, cfg.ppo, n_slots, devices)
+    key = (env_key, cfg.ppo, n_slots, devices, run_dr_ranges(cfg) is not None)
     if key in _CACHE:
         return dataclasses.replace(_CACHE[key], cfg=cfg)
     if env is None:

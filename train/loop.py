@@ -61,13 +61,13 @@ def _network_meta(cfg: SweepConfig, farm, params_run: dict) -> dict[str, Any]:
 
 
 def _write_checkpoints(cfg, farm, params, progress, chunk_reward, hparams) -> None:
-    ranges = dr_ranges(cfg)
     for run in range(cfg.n_runs):
         run_params = jax.tree_util.tree_map(lambda x, r=run: x[r], params)
         reward = float(chunk_reward[run])
         meta = {
             "network": _network_meta(cfg, farm, run_params),
-            "env": cfg.env, "env_overrides": dict(cfg.env_overrides), "dr_ranges": ranges,
+            "env": cfg.env, "env_overrides": dict(cfg.env_overrides),
+            "dr_ranges": dr_ranges(cfg, run),  # this run's own ranges where the sweep sets them
             "sweep": cfg.name, "run": run, "seed": cfg.seed,
             "hparams": {k: float(v[run]) for k, v in hparams.items()},
             "n_updates": int(progress["updates_done"]),

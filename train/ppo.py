@@ -2,6 +2,7 @@
 
     init, update_chunk = make_train(cfg, env)
     state = jax.vmap(init)(keys, hparams)                       # [R] runs
+    state = jax.vmap(init)(keys, hparams, env_params)           # + each run's env.reset data
     chunk = jax.jit(jax.vmap(update_chunk, in_axes=(0, None)), static_argnums=1)
     state, metrics = chunk(state, 10)                           # metrics[k]: [R, 10]
 
@@ -29,7 +30,8 @@ class Env(Protocol):
 
     action_size: int
 
-    def reset(self, rng: jax.Array) -> Any: ...
+    def reset(self, rng: jax.Array, env_params: Any = None) -> Any:
+        """A fresh state; `env_params` is passed only where a run has some, else `reset(rng)`."""
 
     def step(self, state: Any, action: jax.Array) -> Any: ...
 
@@ -44,6 +46,9 @@ class TrainState:
     """Adam moments and step count."""
     hparams: PPOHParams
     """This run's traced hyperparameters."""
+    env_params: Any
+    """This run's opaque env pytree, every `env.reset(key, env_params)` gets it (e.g. its DR
+    ranges); None (no leaves, nothing in state.npz) resets with `env.reset(key)`."""
     env_state: Any
     """Batched env state [n_envs, ...]; `env_state.obs` is the next observation to act on."""
     episode_stats: rollout.EpisodeStats
@@ -65,7 +70,8 @@ class PPOTrain(NamedTuple):
     """The two pure per-run functions `make_train` builds."""
 
     init: Callable[..., TrainState]
-    """init(key, hparams=None) -> TrainState; hparams None means `PPOHParams.from_config(cfg)`."""
+    """init(key, hparams=None, env_params=None) -> TrainState; hparams None means
+    `PPOHParams.from_config(cfg)`; env_params is stored and given to every env.reset."""
     update_chunk: Callable[[TrainState, int], tuple[TrainState, dict[str, jax.Array]]]
     """update_chunk(state, n_updates: int) -> (state, metrics {name: [n_updates]})."""
 
@@ -135,12 +141,13 @@ def make_train(cfg: PPOConfig, env: Env) -> PPOTrain:
     """Build the pure per-run `init` and `update_chunk` for `env` (see module docstring)."""
     optimizer = make_optimizer(cfg)
 
-    def init(key: jax.Array, hparams: PPOHParams | None = None) -> TrainState:
+    def init(key: jax.Array, hparams: PPOHParams | None = None,
+             env_params: Any = None) -> TrainState:
         if hparams is None:
             hparams = PPOHParams.from_config(cfg)
         k_params, k_env, k_next = jax.random.split(key, 3)
         del key
-        env_state = jax.vmap(env.reset)(jax.random.split(k_env, cfg.n_envs))
+        env_state = rollout.reset_envs(env, jax.random.split(k_env, cfg.n_envs), env_params)
         if env_state.obs.ndim != 2:
             raise ValueError(
                 f"expected a flat observation [obs_size] per env, got shape "
@@ -153,6 +160,7 @@ def make_train(cfg: PPOConfig, env: Env) -> PPOTrain:
             params=params,
             opt_state=optimizer.init(params),
             hparams=hparams,
+            env_params=env_params,
             env_state=env_state,
             episode_stats=rollout.init_episode_stats(cfg.n_envs, cfg.stats_window),
             key=k_next,
@@ -167,6 +175,7 @@ def make_train(cfg: PPOConfig, env: Env) -> PPOTrain:
             env, state.params, state.env_state, state.episode_stats, k_rollout,
             n_steps=cfg.n_steps, gamma=hp.gamma,
             action_low=cfg.action_low, action_high=cfg.action_high,
+            env_params=state.env_params,
         )
         advantages, returns = losses.compute_gae(
             traj.rewards, traj.values, traj.dones, last_values, hp.gamma, hp.gae_lambda

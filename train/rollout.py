@@ -3,6 +3,10 @@
 The env is a single, unbatched `brax.envs.Env`-like object (`reset(key)`, `step(state, action)`,
 `State.obs/reward/done/info`); this module vmaps it and auto-resets it itself, so the terminal
 observation of a step-limit end is still at hand for SB3's truncation bootstrap.
+
+`env_params` is an opaque per-run pytree (e.g. one run's domain-randomization ranges) that
+every reset of the run's envs gets as `env.reset(key, env_params)`; None calls `env.reset(key)`,
+so envs whose reset takes only a key keep working.
 """
 
 from __future__ import annotations
@@ -107,6 +111,14 @@ def window_means(stats: EpisodeStats, has_success: bool) -> dict[str, jax.Array]
     }
 
 
+def reset_envs(env: Any, keys: jax.Array, env_params: Any = None) -> Any:
+    """`env.reset` vmapped over keys [E, 2]; `env_params` (None or one run's pytree, shared by
+    the E envs) is passed as reset's second argument unless None."""
+    if env_params is None:
+        return jax.vmap(env.reset)(keys)
+    return jax.vmap(env.reset, in_axes=(0, None))(keys, env_params)
+
+
 def _select_reset(done: jax.Array, reset_state: Any, next_state: Any) -> Any:
     if jax.tree_util.tree_structure(reset_state) != jax.tree_util.tree_structure(next_state):
         raise ValueError(
@@ -133,12 +145,13 @@ def collect_rollout(
     gamma: jax.Array,
     action_low: float,
     action_high: float,
+    env_params: Any = None,
 ) -> tuple[Any, EpisodeStats, Transition, jax.Array]:
     """Run `n_steps` steps of all envs (batched `env_state`, [E, ...]) with the Gaussian policy.
 
     Per step, as SB3: sample a ~ N(mu(s), std); step the env with clip(a, low, high); where the
     episode was truncated add gamma * V(terminal obs) to the reward; where done, continue from a
-    fresh `env.reset`. Returns (env_state, stats, transitions [T, E], V(last obs) [E]).
+    fresh `env.reset` (given `env_params` unless None, see module docstring). Returns (env_state, stats, transitions [T, E], V(last obs) [E]).
     """
     n_envs = env_state.done.shape[0]
     has_truncation = "truncation" in env_state.info
@@ -158,7 +171,7 @@ def collect_rollout(
             learner_reward = losses.bootstrap_truncation(reward, terminal_values, truncated, gamma)
         else:
             learner_reward = reward
-        reset_state = jax.vmap(env.reset)(jax.random.split(k_reset, n_envs))
+        reset_state = reset_envs(env, jax.random.split(k_reset, n_envs), env_params)
         env_state = _select_reset(done, reset_state, next_state)
 
         ep_return = running_return + reward

@@ -8,10 +8,11 @@ fields and `env_overrides:` keys are `mjx_env.task.TaskConfig` fields. Everythin
 here, before any JAX compile: an unknown key, a wrong type or an impossible value raises a
 `SweepConfigError` naming the key and what is allowed.
 
-Per-run domain-randomization ranges are not supported: all runs of one sweep (one jitted
-program) share the env and its DR ranges; different ranges are different sweeps, overlaid in
-`bottlefarm plot fig10`. Per-run learning rates and entropy coefficients are arrays
-(`PPOHParams`), so they vary within one program.
+Runs of one sweep (one jitted program) share the env and every shape, but may differ in
+arrays: per-run learning rates and entropy coefficients (`PPOHParams`), and per-run
+domain-randomization ranges (`pitch_ranges_m_per_rad`, `friction_ranges_nm`), which
+`run_dr_ranges` resolves into keyword arguments of the env's `dr_params`; the farm passes the
+result to every `env.reset` of that run. Without them every run uses `env_overrides`' ranges.
 """
 
 from __future__ import annotations
@@ -57,6 +58,12 @@ class SweepConfig:
     """Per-run Adam step sizes (length n_runs); None: every run uses ppo.learning_rate."""
     ent_coefs: tuple[float, ...] | None = None
     """Per-run entropy coefficients (length n_runs); None: every run uses ppo.ent_coef."""
+    pitch_ranges_m_per_rad: tuple[tuple[float, float], ...] | None = None
+    """Per-run thread pitch DR ranges [[low, high], ...] (length n_runs, 0 < low <= high);
+    None: every run uses env_overrides' pitch_range_m_per_rad. Inert on 'unscrew' (no thread)."""
+    friction_ranges_nm: tuple[tuple[float, float], ...] | None = None
+    """Per-run cap friction DR ranges [[low, high], ...] (length n_runs, 0 <= low <= high);
+    None: every run uses env_overrides' friction_range_nm. Inert on 'unscrew' (no thread)."""
     out: str = ""
     """Output folder; empty means `results/<name>`."""
 
@@ -99,8 +106,14 @@ class SweepConfig:
 _SWEEP_TYPES = {
     "name": str, "env": str, "env_overrides": Mapping, "n_runs": int, "seed": int,
     "total_timesteps": int, "chunk_updates": int, "ppo": PPOConfig,
-    "learning_rates": (tuple, type(None)), "ent_coefs": (tuple, type(None)), "out": str,
+    "learning_rates": (tuple, type(None)), "ent_coefs": (tuple, type(None)),
+    "pitch_ranges_m_per_rad": (tuple, type(None)), "friction_ranges_nm": (tuple, type(None)),
+    "out": str,
 }
+# Per-run DR keys -> the TaskConfig range each run overrides, and the smallest allowed low.
+_RUN_RANGES = {"pitch_ranges_m_per_rad": ("pitch_range_m_per_rad", "> 0"),
+               "friction_ranges_nm": ("friction_range_nm", ">= 0")}
+RUN_RANGE_KEYS = tuple(_RUN_RANGES)  # the sweep keys that give runs their own DR ranges
 
 
 def _plain(value: Any) -> Any:
@@ -148,6 +161,36 @@ def _check_sweep(cfg: SweepConfig) -> None:
             if (name == "learning_rates" and v <= 0) or (name == "ent_coefs" and v < 0):
                 _fail(name, f"values must be {'> 0' if name == 'learning_rates' else '>= 0'}, "
                             f"got {v!r}")
+    for name in _RUN_RANGES:
+        _check_run_ranges(cfg, name)
+
+
+def _is_number(v: Any) -> bool:
+    return not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v)
+
+
+def _check_run_ranges(cfg: SweepConfig, name: str) -> None:
+    """`name` (a per-run DR key) is None or n_runs [low, high] pairs within its bound."""
+    ranges, bound = getattr(cfg, name), _RUN_RANGES[name][1]
+    if ranges is None:
+        return
+    for run, pair in enumerate(ranges):  # shape first: a flat [low, high] is a common slip
+        if not isinstance(pair, (tuple, list)) or len(pair) != 2:
+            _fail(name, f"run {run}: expected a [low, high] pair, got {pair!r}; write "
+                        f"[[low, high], ...] with one pair per run")
+    if len(ranges) != cfg.n_runs:
+        _fail(name, f"needs one [low, high] range per run (n_runs={cfg.n_runs}), "
+                    f"got {len(ranges)}")
+    for run, pair in enumerate(ranges):
+        if not all(_is_number(v) for v in pair):
+            hint = " (YAML reads 3e-4 as a string: write 3.0e-4)" if any(
+                isinstance(v, str) for v in pair) else ""
+            _fail(name, f"run {run}: expected finite numbers, got {list(pair)!r}{hint}")
+        lo, hi = pair
+        if lo > hi:
+            _fail(name, f"run {run}: low {lo!r} > high {hi!r}; need low <= high")
+        if (bound == "> 0" and lo <= 0) or (bound == ">= 0" and lo < 0):
+            _fail(name, f"run {run}: low must be {bound}, got {lo!r}")
 
 
 def _task_config(overrides: Mapping[str, Any]):
@@ -161,11 +204,29 @@ def task_overrides(cfg: SweepConfig) -> dict[str, Any]:
     return {k: tuple(v) if isinstance(v, list) else v for k, v in cfg.env_overrides.items()}
 
 
-def dr_ranges(cfg: SweepConfig) -> dict[str, list[float]]:
-    """The resolved DR ranges of the sweep's env (defaults included), for checkpoints."""
+def dr_ranges(cfg: SweepConfig, run: int | None = None) -> dict[str, list[float]]:
+    """Resolved DR ranges (defaults included) of run `run`, for checkpoints: its own from
+    `pitch_ranges_m_per_rad` / `friction_ranges_nm` where set, else the env's; run None: the
+    env's (`env_overrides` and TaskConfig defaults), which a run without its own ranges uses."""
     task = _task_config(cfg.env_overrides)
-    return {"pitch_range_m_per_rad": list(task.pitch_range_m_per_rad),
-            "friction_range_nm": list(task.friction_range_nm)}
+    out = {"pitch_range_m_per_rad": list(task.pitch_range_m_per_rad),
+           "friction_range_nm": list(task.friction_range_nm)}
+    if run is None:
+        return out
+    if not 0 <= run < cfg.n_runs:
+        raise IndexError(f"run {run} out of range for n_runs={cfg.n_runs}")
+    for name, (field, _) in _RUN_RANGES.items():
+        if getattr(cfg, name) is not None:
+            out[field] = [float(v) for v in getattr(cfg, name)[run]]
+    return out
+
+
+def run_dr_ranges(cfg: SweepConfig) -> list[dict[str, tuple[float, float]]] | None:
+    """Per-run keyword arguments of the env's `dr_params` ([n_runs] dicts of TaskConfig range
+    fields), or None when the sweep has no per-run ranges (every reset uses the env's own)."""
+    if all(getattr(cfg, name) is None for name in _RUN_RANGES):
+        return None
+    return [{k: tuple(v) for k, v in dr_ranges(cfg, run).items()} for run in range(cfg.n_runs)]
 
 
 def from_dict(values: Mapping[str, Any]) -> SweepConfig:
@@ -188,6 +249,9 @@ def from_dict(values: Mapping[str, Any]) -> SweepConfig:
     for name in ("learning_rates", "ent_coefs"):
         if isinstance(values.get(name), list):
             values[name] = tuple(values[name])
+    for name in _RUN_RANGES:
+        if isinstance(values.get(name), list):
+            values[name] = tuple(tuple(v) if isinstance(v, list) else v for v in values[name])
     if values.get("env_overrides") is None:
         values.pop("env_overrides", None)
     return SweepConfig(**values)
