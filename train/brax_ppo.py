@@ -22,7 +22,7 @@ import jax
 import numpy as np
 
 from train.results import atomic_write_json
-from train.sweep import SweepConfig, save_resolved, task_overrides
+from train.sweep import SweepConfig, dr_ranges, save_resolved, task_overrides
 
 
 def ensure_device_put_replicated() -> None:
@@ -98,7 +98,8 @@ def train_sweep(cfg: SweepConfig) -> dict[str, Any]:
     out = cfg.out_dir
     out.mkdir(parents=True, exist_ok=True)
     save_resolved(cfg, out / "config.yaml")
-    env = keep_metrics(mjx_env.make(cfg.env, **task_overrides(cfg)))
+    # Run 0's DR ranges (its own where the sweep sets per-run ranges); Brax trains that run only.
+    env = keep_metrics(mjx_env.make(cfg.env, **{**task_overrides(cfg), **dr_ranges(cfg, 0)}))
     kwargs = brax_kwargs(cfg)
     progress: list[dict[str, float]] = []
 
