@@ -266,8 +266,25 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def enable_compile_cache() -> str | None:
+    """JAX's persistent compilation cache for every subcommand (set before JAX is imported), so
+    a rerun of the same sweep, benchmark or evaluation skips its compiles (the 100-run study's
+    program takes about 100 s to compile on a GPU). Folder: `$BOTTLEFARM_JAX_CACHE`, default
+    `~/.cache/bottlefarm/jax`; `BOTTLEFARM_JAX_CACHE=off` disables it, and an explicit
+    `JAX_COMPILATION_CACHE_DIR` wins. Returns the folder in use (None: off)."""
+    if "JAX_COMPILATION_CACHE_DIR" in os.environ:
+        return os.environ["JAX_COMPILATION_CACHE_DIR"] or None
+    folder = os.environ.get("BOTTLEFARM_JAX_CACHE", os.path.expanduser("~/.cache/bottlefarm/jax"))
+    if folder.lower() in ("", "off", "0", "false"):
+        return None
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = folder
+    return folder
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
+    if "jax" not in sys.modules:  # in-process callers (tests) keep their own JAX config
+        enable_compile_cache()
     if argv[:1] == ["gap"]:  # its own parsers (evaluation.gap / evaluation.robustness) take the rest
         return _gap(argparse.Namespace(rest=argv[1:]))
     args = build_parser().parse_args(argv)
