@@ -54,10 +54,17 @@ def sb3_outputs(model, obs: np.ndarray) -> dict[str, np.ndarray]:
 
 
 def max_differences(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> dict[str, float]:
-    return {k: float(np.max(np.abs(np.asarray(a[k], np.float64) - np.asarray(b[k], np.float64)))) for k in a}
+    """Per output, max |a - b| / max(1, |a|): absolute for actions and log-std (within [-1, 1]
+    and near 0), relative for values, whose magnitude grows with the returns (float32 keeps
+    ~1e-7 relative: a value of -40 differs by 1.5e-5 between two correct float32 programs)."""
+    out = {}
+    for k in a:
+        x, y = np.asarray(a[k], np.float64), np.asarray(b[k], np.float64)
+        out[k] = float(np.max(np.abs(x - y) / np.maximum(1.0, np.abs(x))))
+    return out
 
 
 def assert_equivalent(diffs: dict[str, float], what: str) -> None:
     bad = {k: v for k, v in diffs.items() if not v < TOLERANCE}
     if bad:
-        raise AssertionError(f"{what}: max |JAX - torch| exceeds {TOLERANCE}: {bad}")
+        raise AssertionError(f"{what}: max |JAX - torch| / max(1, |JAX|) exceeds {TOLERANCE}: {bad}")

@@ -161,3 +161,15 @@ def test_closed_loop_cpu_twin_at_least_mjx(deployed, sweep, kin_env):
     r = closed_loop.compare(PPO.load(out), params, ENV, OVERRIDES, n_episodes=20, batched=batched)
     assert r["mjx_successes"] >= 15  # the policy really opens the cap
     assert r["cpu_at_least_mjx"], r
+
+
+def test_equivalence_is_relative_for_large_values_and_absolute_near_zero():
+    from deploy import verify
+
+    ok = verify.max_differences({"value": np.array([-40.0]), "action": np.array([0.5])},
+                                {"value": np.array([-40.0 + 1.5e-5]), "action": np.array([0.5 + 5e-6])})
+    verify.assert_equivalent(ok, "float32 rounding")
+    bad = verify.max_differences({"value": np.array([-40.0]), "action": np.array([0.5])},
+                                 {"value": np.array([-40.01]), "action": np.array([0.5])})
+    with pytest.raises(AssertionError, match="value"):
+        verify.assert_equivalent(bad, "a wrong conversion")
