@@ -15,6 +15,7 @@ def mjx_episodes(params, scene: str, overrides: dict, n_episodes: int, seed: int
     import jax.numpy as jnp
 
     import mjx_env
+    from mjx_env import episodes
     from train import networks
 
     if batched is None:
@@ -29,18 +30,8 @@ def mjx_episodes(params, scene: str, overrides: dict, n_episodes: int, seed: int
     succ, pitch, fric, steps = [], [], [], []
     for start in range(0, n_episodes, width):
         k = keys[start:start + width]
-        s = reset(k)
-        done = np.zeros(k.shape[0], bool)
-        ok = np.zeros(k.shape[0], bool)
-        n = np.zeros(k.shape[0], int)
-        for t in range(env.cfg.max_episode_steps):
-            s = step(s, act(s.obs))
-            new = ~done & (np.asarray(s.done) > 0)
-            ok |= new & (np.asarray(s.info["success"]) > 0)
-            n[new] = t + 1
-            done |= new
-            if done.all():
-                break
+        # The env itself ends every episode by max_episode_steps, so each world gets its steps.
+        s, ok, n = episodes.run_until_done(reset(k), step, act, env.cfg.max_episode_steps)
         succ.append(ok); pitch.append(np.asarray(s.info["pitch"])); fric.append(np.asarray(s.info["friction"])); steps.append(n)
     return (np.concatenate(succ)[:n_episodes], np.concatenate(pitch)[:n_episodes],
             np.concatenate(fric)[:n_episodes], np.concatenate(steps)[:n_episodes])

@@ -131,6 +131,7 @@ def sim_curves(params, env_name: str, overrides: dict, runs: int, seed: int = 0,
     import jax.numpy as jnp
 
     import mjx_env
+    from mjx_env import episodes
     from train import networks
 
     if batched is None:
@@ -145,18 +146,9 @@ def sim_curves(params, env_name: str, overrides: dict, runs: int, seed: int = 0,
     for start in range(0, n_total, width):
         s = reset(keys[start:start + width])
         rows = [np.asarray(s.info["relative_angle"], float)]
-        ends = np.full(width, env.cfg.max_episode_steps)
-        ok = np.zeros(width, bool)
-        done = np.zeros(width, bool)
-        for t in range(env.cfg.max_episode_steps):
-            s = step(s, act(params, s.obs))
-            rows.append(np.asarray(s.info["relative_angle"], float))
-            new = ~done & (np.asarray(s.done) > 0)
-            ok |= new & (np.asarray(s.info["success"]) > 0)
-            ends[new] = t + 1
-            done |= new
-            if done.all():
-                break
+        _, ok, ends = episodes.run_until_done(
+            s, step, lambda o: act(params, o), env.cfg.max_episode_steps,
+            on_step=lambda st: rows.append(np.asarray(st.info["relative_angle"], float)))
         rows = np.stack(rows, 1)  # [width, steps + 1]
         angles += [rows[i, : ends[i] + 1].copy() for i in range(width)]
         success.append(ok)

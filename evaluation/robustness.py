@@ -81,6 +81,8 @@ def grid_episodes(params, pitch_m_per_rad: np.ndarray, friction_nm: np.ndarray, 
     import jax
     import jax.numpy as jnp
 
+    from mjx_env import episodes
+
     env, reset, step, width = batched
     if not env.has_thread:
         raise ValueError(f"the grid needs an env with the thread (unscrew_thread), got scene {env.scene!r}")
@@ -96,18 +98,7 @@ def grid_episodes(params, pitch_m_per_rad: np.ndarray, friction_nm: np.ndarray, 
         s = reset(keys[sl])
         s = s.replace(info={**s.info, "pitch": jnp.asarray(pitch_m_per_rad[idx[sl]], jnp.float32),
                             "friction": jnp.asarray(friction_nm[idx[sl]], jnp.float32)})
-        done = np.zeros(width, bool)
-        ok = np.zeros(width, bool)
-        n_steps = np.full(width, env.cfg.max_episode_steps)
-        for t in range(env.cfg.max_episode_steps):
-            s = step(s, act(params, s.obs))
-            new = ~done & (np.asarray(s.done) > 0)
-            ok |= new & (np.asarray(s.info["success"]) > 0)
-            n_steps[new] = t + 1
-            done |= new
-            if done.all():
-                break
-        succ[sl], steps[sl] = ok, n_steps
+        _, succ[sl], steps[sl] = episodes.run_until_done(s, step, lambda o: act(params, o), env.cfg.max_episode_steps)
     return succ[:n], steps[:n]
 
 
