@@ -50,7 +50,6 @@ def time_farm(cfg: SweepConfig) -> dict[str, Any]:
     train_s = time.perf_counter() - t_train
     steps = cfg.n_runs * cfg.n_updates * cfg.ppo.samples_per_update
     final = F.to_host(metrics, cfg.n_runs)["rollout/ep_rew_mean"][:, -1]
-    dev = jax.devices()[0]
     return {
         "n_runs": cfg.n_runs, "n_slots": farm.n_slots, "timesteps_per_run": cfg.total_timesteps,
         "n_updates": cfg.n_updates, "chunk_updates": cfg.chunk_updates,
@@ -59,31 +58,34 @@ def time_farm(cfg: SweepConfig) -> dict[str, Any]:
         "env_steps_per_s": steps / train_s,
         "final_ep_rew_mean": float(np.nanmean(final)), "failed_runs": int(np.sum(
             F.to_host(failed, cfg.n_runs))),
-        "devices": len(jax.devices()), "device": dev.device_kind, "platform": dev.platform,
-        "jax": jax.__version__,
+        **_devices(),
     }
+
+
+def _devices() -> dict[str, Any]:
+    import jax
+
+    dev = jax.devices()[0]
+    return {"devices": len(jax.devices()), "device": dev.device_kind, "platform": dev.platform,
+            "jax": jax.__version__}
 
 
 def train_farm(cfg: SweepConfig) -> dict[str, Any]:
     """`bottlefarm train` of the sweep into `cfg.out_dir` (metrics, checkpoints), timed from
     its status.json: the same programs as `time_farm`, plus the per-chunk result writes."""
-    import jax
-
     from train.loop import run_sweep
 
     status = run_sweep(cfg)
     call = status["this_call"]
     steps = cfg.n_runs * cfg.n_updates * cfg.ppo.samples_per_update
     final = [v for v in status["ep_rew_mean_last"] if v is not None]
-    dev = jax.devices()[0]
     return {
         "n_runs": cfg.n_runs, "timesteps_per_run": cfg.total_timesteps, "n_updates": cfg.n_updates,
         "chunk_updates": cfg.chunk_updates, "env_steps": steps, "compile_s": call["compile_s"],
         "train_s": call["train_s"], "wall_s": call["wall_s"], "env_steps_per_s": steps / call["train_s"],
         "final_ep_rew_mean": float(np.mean(final)) if final else float("nan"),
         "failed_runs": len(status["failed_runs"]), "results": str(cfg.out_dir),
-        "devices": len(jax.devices()), "device": dev.device_kind, "platform": dev.platform,
-        "jax": jax.__version__,
+        **_devices(),
     }
 
 
