@@ -1,7 +1,9 @@
 """`bottlefarm bench farm`: wall-clock of the 100-run x 100k-step study vs stable-baselines3.
 
 Farm: the sweep config (default configs/paper.yaml, sizes from `--runs`, `--timesteps`) trained
-in its jitted chunks on the visible devices, compile (init + chunk) timed apart from training;
+in its jitted chunks on the visible devices, start-up timed apart from training (`init_s`: init
+program compiled and run while the chunk compiles in a worker thread; `compile_s`: the wait for
+that compile after the init);
 nothing is written but the JSON. SB3: PPO with the same hyperparameters on the CPU MuJoCo twin
 (`mjx_env.make_gym`), one env per process (n_steps = the farm's samples per update), once alone
 and once as `--sb3-procs` processes at the same time (default one per CPU core, one torch
@@ -34,11 +36,12 @@ def time_farm(cfg: SweepConfig) -> dict[str, Any]:
 
     t0 = time.perf_counter()
     farm = F.build_farm(cfg)
+    sizes = [min(cfg.chunk_updates, cfg.n_updates - i)
+             for i in range(0, cfg.n_updates, cfg.chunk_updates)]
+    farm.start_compile(sizes)  # in a worker thread, overlapping the init
     state, failed = farm.init_state()
     jax.block_until_ready(state)
     init_s = time.perf_counter() - t0
-    sizes = [min(cfg.chunk_updates, cfg.n_updates - i)
-             for i in range(0, cfg.n_updates, cfg.chunk_updates)]
     compile_s = sum(farm.compile_chunk(state, failed, n) for n in sorted(set(sizes)))
     chunk_s, metrics = [], None
     t_train = time.perf_counter()

@@ -32,6 +32,7 @@ builds identical inputs on every process, `to_host` gathers the runs with
 
 from __future__ import annotations
 
+import concurrent.futures as cf
 import dataclasses
 import math
 import time
@@ -68,7 +69,8 @@ class Farm:
     chunk_fn: Callable
     """Jitted (state [S], failed [S] bool, n_updates static) -> (state, failed, metrics [S, n])."""
     compiled: dict = dataclasses.field(default_factory=dict)
-    """Compiled chunk executables by n_updates (shared by the cached copies of this farm)."""
+    """Compiled chunk executables by n_updates, or futures of them while `start_compile`'s
+    worker builds them (shared by the cached copies of this farm)."""
 
     def slot_runs(self) -> np.ndarray:
         """The run each slot trains [S]: 0..n_runs-1, then copies of the last run."""
@@ -117,12 +119,35 @@ class Farm:
             return jax.make_array_from_callback(x.shape, self.sharding, lambda idx: x[idx])
         return jax.tree_util.tree_map(put, tree)
 
+    def input_shapes(self) -> tuple[ppo.TrainState, jax.ShapeDtypeStruct]:
+        """The chunk's inputs (state [S], failed [S]) as sharded ShapeDtypeStructs."""
+        def spec(x):
+            return jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=self.sharding)
+        return (jax.tree_util.tree_map(spec, self.state_shapes()),
+                spec(jax.ShapeDtypeStruct((self.n_slots,), jnp.bool_)))
+
+    def start_compile(self, sizes: Sequence[int]) -> None:
+        """Compile the chunks of `sizes` updates in a worker thread from the state's shapes, so
+        the compile overlaps `init_state` (XLA compiles without the GIL); `chunk` and
+        `compile_chunk` wait for them. Sizes already compiled or started are skipped."""
+        todo = sorted(set(int(n) for n in sizes) - set(self.compiled))
+        if not todo:
+            return
+        state, failed = self.input_shapes()
+        pool = cf.ThreadPoolExecutor(max_workers=1, thread_name_prefix="farm-compile")
+        for n in todo:
+            self.compiled[n] = pool.submit(lambda n=n: self.chunk_fn.lower(state, failed, n).compile())
+        pool.shutdown(wait=False)
+
     def compile_chunk(self, state: ppo.TrainState, failed: jax.Array, n_updates: int) -> float:
-        """Compile the chunk of `n_updates` for these inputs (once per farm); seconds taken."""
-        if n_updates in self.compiled:
-            return 0.0
+        """Compile the chunk of `n_updates` for these inputs (once per farm), or wait for
+        `start_compile`'s; the seconds this call took."""
         t0 = time.perf_counter()
-        self.compiled[n_updates] = self.chunk_fn.lower(state, failed, n_updates).compile()
+        pending = self.compiled.get(n_updates)
+        if isinstance(pending, cf.Future):
+            self.compiled[n_updates] = pending.result()
+        elif pending is None:
+            self.compiled[n_updates] = self.chunk_fn.lower(state, failed, n_updates).compile()
         return time.perf_counter() - t0
 
     def chunk(self, state: ppo.TrainState, failed: jax.Array, n_updates: int):

@@ -112,6 +112,7 @@ def run_sweep(cfg: SweepConfig, *, resume: bool = False, env: Any = None, show_p
     else:
         if writer:
             save_resolved(cfg, out / "config.yaml")
+        farm.start_compile([min(cfg.chunk_updates, cfg.n_updates)])  # overlaps the init
         state, failed = farm.init_state()
         progress = {"updates_done": np.int64(0), "failed": np.zeros(cfg.n_runs, bool),
                     "failed_at": np.full(cfg.n_runs, -1, np.int64),
