@@ -1,18 +1,23 @@
 # The paper's study (Sec. 3.1): 100 PPO runs x 100k env steps, SB3 defaults with lr 1e-3 and
 # gamma 0.99, here on the bottle-and-thread scene with domain randomization of the thread pitch
 # (2 to 3.5 mm per turn) and the cap's hinge friction (0.1 to 0.6 N*m), redrawn every episode.
-# 2048 samples per update (16 envs x 128 steps) -> 49 updates = 7 chunks of 7.
+# 2048 samples per update from 128 envs x 16 steps, so one program steps 12,800 worlds at a time
+# (16 envs x 128 steps, 1,600 worlds, left a GPU mostly idle); 49 updates = 7 chunks of 7.
+# Physics: 12 steps of 1/120 s per 0.1 s control step instead of 25 x 4 ms (half the cost; the
+# CPU twin's thread error stays 0.03 mm and a full-action episode still takes 18 steps).
 name: paper
 env: unscrew_thread
 env_overrides:
   pitch_range_m_per_rad: [3.1831e-4, 5.5704e-4]   # 2.0 and 3.5 mm / (2 pi rad)
   friction_range_nm: [0.1, 0.6]
+  timestep_s: 0.0083333333
+  n_substeps: 12
 n_runs: 100
 seed: 0
 total_timesteps: 100000
 chunk_updates: 7
 ppo:
-  n_envs: 16
-  n_steps: 128
+  n_envs: 128
+  n_steps: 16
   learning_rate: 1.0e-3
   gamma: 0.99
