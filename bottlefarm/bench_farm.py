@@ -176,7 +176,7 @@ def main(config: str = "configs/paper.yaml", sets: Sequence[str] = (), runs: int
         base = time_sb3(cfg, sb3_steps, procs)
         print(f"  alone {base['alone']['env_steps_per_s']:.0f} steps/s, {procs} procs "
               f"{base['parallel']['env_steps_per_s']:.0f} steps/s; study extrapolated "
-              f"{base['study_s_extrapolated'] / 3600:.2f} h", flush=True)
+              f"{base['study_s_extrapolated']:.0f} s ({base['study_s_extrapolated'] / 3600:.2f} h)", flush=True)
         result |= {
             "sb3": base,
             "farm_speedup_vs_sb3_parallel": farm["env_steps_per_s"] / base["parallel"]["env_steps_per_s"],

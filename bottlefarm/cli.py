@@ -49,7 +49,11 @@ def _train(args: argparse.Namespace) -> int:
 def _plot(args: argparse.Namespace) -> int:
     from train import plots
 
-    paths = plots.fig10(args.sweeps, out=args.out)
+    try:
+        paths = plots.fig10(args.sweeps, out=args.out)
+    except (FileNotFoundError, ValueError) as e:
+        print(f"bottlefarm plot: {e}", file=sys.stderr)
+        return 2
     print("wrote " + ", ".join(str(p) for p in paths))
     return 0
 
@@ -57,7 +61,11 @@ def _plot(args: argparse.Namespace) -> int:
 def _compare(args: argparse.Namespace) -> int:
     from train import plots
 
-    text, paths = plots.compare(args.sweeps, out=args.out, converge_tol=args.converge_tol)
+    try:
+        text, paths = plots.compare(args.sweeps, out=args.out, converge_tol=args.converge_tol)
+    except (FileNotFoundError, ValueError) as e:
+        print(f"bottlefarm compare: {e}", file=sys.stderr)
+        return 2
     print(text)
     print("wrote " + ", ".join(str(p) for p in paths))
     return 0
@@ -74,7 +82,12 @@ def _deploy(args: argparse.Namespace) -> int:
         if not args.sweep:
             print("bottlefarm deploy: give a results/<sweep> folder (or --import policy.zip)", file=sys.stderr)
             return 2
-        out = args.out or ("policy.onnx" if args.format == "onnx" else "policy.zip")
+        suffix = ".onnx" if args.format == "onnx" else ".zip"
+        out = args.out or f"policy{suffix}"
+        if not out.endswith(suffix):
+            print(f"bottlefarm deploy: --format {args.format} writes a {suffix} file, but --out is "
+                  f"{out!r}; name it *{suffix}", file=sys.stderr)
+            return 2
         info = export.deploy_run(args.sweep, out, run=None if args.best else args.run,
                                  stem="best" if args.best_checkpoint else "params", fmt=args.format)
     except (convert.CheckpointError, FileNotFoundError) as e:
@@ -160,15 +173,9 @@ def _bench(args: argparse.Namespace) -> int:
 
 def _task_sets(sets: list[str]) -> dict:
     """`KEY=VALUE` strings -> task-config overrides (values parsed as YAML)."""
-    import yaml
+    from bottlefarm.keyvalue import parse_sets
 
-    out = {}
-    for item in sets:
-        key, sep, value = item.partition("=")
-        if not sep or not key:
-            raise ValueError(f"--set expects KEY=VALUE, got {item!r}")
-        out[key.strip()] = yaml.safe_load(value)
-    return out
+    return parse_sets(sets, "set")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -284,6 +291,9 @@ def enable_compile_cache() -> str | None:
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     if "jax" not in sys.modules:  # in-process callers (tests) keep their own JAX config
+        from mjx_env.xla import prepare_jax
+
+        prepare_jax()
         enable_compile_cache()
     if argv[:1] == ["gap"]:  # its own parsers (evaluation.gap / evaluation.robustness) take the rest
         return _gap(argparse.Namespace(rest=argv[1:]))

@@ -9,10 +9,11 @@ which is never overwritten without --force.
 from __future__ import annotations
 
 import json
-import os
 import pathlib
 import shutil
 import time
+
+from mjx_env.xla import prepare_jax
 
 
 def _gpu_present() -> bool:
@@ -23,8 +24,7 @@ def _gpu_present() -> bool:
 
 def main(out: str = "results/quickstart", config: str | None = None, sets: list[str] | None = None,
          pipeline_runs: int | None = None, gap_runs: int | None = None, force: bool = False) -> dict:
-    os.environ.setdefault("MUJOCO_GL", "egl")
-    os.environ.setdefault("XLA_FLAGS", "--xla_cpu_enable_concurrency_optimized_scheduler=false")
+    prepare_jax()
     root = pathlib.Path(out)
     if root.exists() and any(root.iterdir()):
         if not force:

@@ -277,19 +277,16 @@ def run_gap(policy: str | pathlib.Path | policies.LoadedPolicy, runs: int = DEFA
 
 
 def _parse_sets(items: Sequence[str], what: str) -> dict[str, Any]:
-    import yaml
+    from bottlefarm.keyvalue import parse_sets
 
-    out = {}
-    for item in items or ():
-        if "=" not in item:
-            raise ValueError(f"--{what} expects key=value, got {item!r}")
-        k, v = item.split("=", 1)
-        out[k.strip()] = yaml.safe_load(v)
-    return out
+    return parse_sets(items, what)
 
 
 def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.ArgumentParser:
-    p = parser or argparse.ArgumentParser(prog="bottlefarm gap", description=__doc__.split("\n")[0])
+    p = parser or argparse.ArgumentParser(
+        prog="bottlefarm gap", description=__doc__.split("\n")[0],
+        epilog="bottlefarm gap --grid ... runs the robustness grid instead (pitch x friction, "
+               "one or several --policy LABEL=PATH); see bottlefarm gap --grid --help")
     p.add_argument("--policy", required=True, help="SB3 policy.zip, farm checkpoint folder or sweep folder")
     p.add_argument("--runs", type=int, default=DEFAULT_RUNS, help=f"runs on each side (default {DEFAULT_RUNS})")
     p.add_argument("--out", default="results/gap", help="output folder (fig11.png, gap.json)")

@@ -5,18 +5,12 @@ SB3 `policy.zip` (as `bottlefarm deploy` writes, or any same-architecture `MlpPo
 from __future__ import annotations
 
 import dataclasses
-import os
 import pathlib
 from typing import Any
 
+from mjx_env.xla import prepare_jax
+
 DEFAULT_ENV = "unscrew"
-
-
-def prepare_jax() -> None:
-    """Set the XLA flag that keeps jax 0.10's CPU MJX from hanging at batch >= 200 with
-    frictionloss (FACTS.md), if nobody set XLA_FLAGS yet. Call before the first `import jax`."""
-    os.environ.setdefault("XLA_FLAGS", "--xla_cpu_enable_concurrency_optimized_scheduler=false")
-    os.environ.setdefault("MUJOCO_GL", "egl")
 
 
 @dataclasses.dataclass

@@ -17,6 +17,9 @@ def make(name: str, **overrides):
     if name not in ENV_NAMES:
         raise ValueError(f"unknown env {name!r}; expected one of {ENV_NAMES}")
     from mjx_env import task
+    from mjx_env.xla import prepare_jax
+
+    prepare_jax()  # before the first JAX import (see mjx_env/xla.py)
     from mjx_env.unscrew import UnscrewEnv
 
     return UnscrewEnv(name, task.make_task_config(**overrides))

@@ -8,7 +8,6 @@ world gets its own draw, carried as data in the env state (never as hidden model
 from __future__ import annotations
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 from flax import struct
 

@@ -20,7 +20,6 @@ import numpy as np
 from brax.envs.base import Env, State
 from mujoco import mjx
 
-from assets import constants as C
 from assets import ids as I
 from assets import scenes
 from mjx_env import cpu

@@ -1,9 +1,8 @@
-import os
 import pathlib
 
-os.environ.setdefault("MUJOCO_GL", "egl")
-# jax 0.10 on the CPU can hang in vmapped MJX steps with frictionloss (FACTS.md).
-os.environ.setdefault("XLA_FLAGS", "--xla_cpu_enable_concurrency_optimized_scheduler=false")
+from mjx_env.xla import prepare_jax
+
+prepare_jax()  # before JAX: the CPU scheduler flag (vmapped MJX can hang without it), EGL
 
 import jax  # noqa: E402
 import pytest  # noqa: E402

@@ -17,3 +17,47 @@ def test_compile_cache_default_override_and_off(monkeypatch, tmp_path):
     import os
 
     assert "JAX_COMPILATION_CACHE_DIR" not in os.environ
+
+
+def _fresh_python(code: str, env_extra: dict) -> str:
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"} | env_extra
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                         timeout=120, check=True)
+    return out.stdout.strip().splitlines()[-1]
+
+
+def test_entry_points_set_the_cpu_scheduler_flag_before_jax():
+    # Without it `bottlefarm train --config configs/quick.yaml` deadlocked on jax 0.10's CPU.
+    from mjx_env.xla import CPU_SCHEDULER_FLAG
+
+    code = ("import os\nfrom bottlefarm import cli\n"
+            "cli.main(['plot', 'fig10', '/no/such/sweep'])\nprint(os.environ['XLA_FLAGS'])")
+    assert _fresh_python(code, {}) == CPU_SCHEDULER_FLAG
+    # Flags a user set (e.g. GPU ones) are kept, the CPU flag added.
+    assert _fresh_python(code, {"XLA_FLAGS": "--xla_gpu_autotune_level=0"}) == (
+        "--xla_gpu_autotune_level=0 " + CPU_SCHEDULER_FLAG)
+    code = "import os, mjx_env\nmjx_env.make('unscrew', mode='kinematic')\nprint(os.environ['XLA_FLAGS'])"
+    assert _fresh_python(code, {}) == CPU_SCHEDULER_FLAG
+
+
+def test_prepare_jax_after_jax_warns_when_the_flag_is_missing(monkeypatch):
+    import pytest
+
+    from mjx_env.xla import prepare_jax
+
+    monkeypatch.delenv("XLA_FLAGS", raising=False)
+    with pytest.warns(UserWarning, match="imported before"):
+        assert prepare_jax() is False  # jax is already imported in the test process
+
+
+def test_plot_and_deploy_refuse_bad_paths_with_a_message(tmp_path, capsys):
+    assert cli.main(["plot", "fig10", str(tmp_path / "none")]) == 2
+    assert "metrics.csv not found" in capsys.readouterr().err
+    assert cli.main(["compare", str(tmp_path / "none")]) == 2
+    assert "not found" in capsys.readouterr().err
+    assert cli.main(["deploy", str(tmp_path), "--format", "onnx", "--out", "x.zip"]) == 2
+    assert "writes a .onnx file" in capsys.readouterr().err

@@ -62,11 +62,21 @@ def test_per_run_dr_ranges_resolve_per_run(tmp_path):
     assert sweep.load_sweep(tmp_path / "config.yaml") == cfg
 
 
+def test_exponent_floats_without_a_dot_read_as_floats(tmp_path):
+    # PyYAML (YAML 1.1) reads 3e-4 as the string '3e-4'; configs and --set read it as a float.
+    path = tmp_path / "s.yaml"
+    path.write_text("name: s\nppo:\n  learning_rate: 1e-3\n")
+    cfg = sweep.load_sweep(path, ["ppo.ent_coef=5E-3", "learning_rates=[3e-4]", "n_runs=1"])
+    assert cfg.ppo.learning_rate == 1e-3 and cfg.ppo.ent_coef == 5e-3
+    assert cfg.learning_rates == (3e-4,)
+    assert sweep.load_sweep(path, ["name=1e3x"]).name == "1e3x"  # not a number: stays a string
+
+
 @pytest.mark.parametrize("sets, match", [
     (["n_run=3"], r"unknown sweep config key.*n_run.*allowed keys.*n_runs"),
     (["ppo.lr=0.1"], r"'ppo'.*unknown PPOConfig key.*lr.*learning_rate"),
     (["n_runs=four"], r"'n_runs': expected int, got str"),
-    (["total_timesteps=1e5"], r"'total_timesteps': expected int, got str"),
+    (["total_timesteps=1e5"], r"'total_timesteps': expected int, got float"),
     (["n_runs=0"], r"'n_runs': must be >= 1"),
     (["ppo.batch_size=100"], r"'ppo'.*batch_size.*must divide"),
     (["ppo.gamma=1.5"], r"'ppo'.*gamma must be in \[0, 1\]"),
@@ -86,8 +96,8 @@ def test_per_run_dr_ranges_resolve_per_run(tmp_path):
      r"'friction_ranges_nm': run 0: low must be >= 0"),
     (["n_runs=1", "friction_ranges_nm=[0.1, 0.2]"],
      r"'friction_ranges_nm': run 0: expected a \[low, high\] pair, got 0.1"),
-    (["n_runs=1", "pitch_ranges_m_per_rad=[[3e-4, 4e-4]]"],
-     r"'pitch_ranges_m_per_rad': run 0: expected finite numbers.*write 3.0e-4"),
+    (["n_runs=1", "pitch_ranges_m_per_rad=[[3e-4, four]]"],
+     r"'pitch_ranges_m_per_rad': run 0: expected finite numbers, got \[0.0003, 'four'\]"),
     (["friction_ranges_nm=0.3"], r"'friction_ranges_nm': expected tuple or NoneType, got float"),
     (["name=a/b"], r"'name'"),
     (["chunk_updates"], r"--set expects key=value"),

@@ -119,9 +119,7 @@ def _check_type(name: str, value: Any, annotation: str) -> None:
     }[annotation]
     if not ok:
         raise TypeError(
-            f"PPOConfig.{name} must be {annotation}, got {type(value).__name__} {value!r}"
-            + (" (YAML reads 1e-3 as a string; write 1.0e-3)" if isinstance(value, str) else "")
-        )
+            f"PPOConfig.{name} must be {annotation}, got {type(value).__name__} {value!r}")
 
 
 def _divisors_near(n: int, target: int) -> list[int]:

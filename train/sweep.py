@@ -25,6 +25,7 @@ from typing import Any
 
 import yaml
 
+from bottlefarm.keyvalue import load_yaml
 from train.config import PPOConfig
 
 ENV_NAMES = ("unscrew", "unscrew_thread")  # mjx_env.ENV_NAMES, without importing the env
@@ -183,9 +184,7 @@ def _check_run_ranges(cfg: SweepConfig, name: str) -> None:
                     f"got {len(ranges)}")
     for run, pair in enumerate(ranges):
         if not all(_is_number(v) for v in pair):
-            hint = " (YAML reads 3e-4 as a string: write 3.0e-4)" if any(
-                isinstance(v, str) for v in pair) else ""
-            _fail(name, f"run {run}: expected finite numbers, got {list(pair)!r}{hint}")
+            _fail(name, f"run {run}: expected finite numbers, got {list(pair)!r}")
         lo, hi = pair
         if lo > hi:
             _fail(name, f"run {run}: low {lo!r} > high {hi!r}; need low <= high")
@@ -270,7 +269,7 @@ def apply_sets(values: dict[str, Any], sets: Sequence[str]) -> dict[str, Any]:
             node = node.setdefault(part, {})
             if not isinstance(node, dict):
                 raise SweepConfigError(f"--set {key}: {part!r} is not a mapping")
-        node[parts[-1]] = yaml.safe_load(raw)
+        node[parts[-1]] = load_yaml(raw)
     return values
 
 
@@ -278,7 +277,7 @@ def load_sweep(path: str | pathlib.Path | None = None, sets: Sequence[str] = ())
     """A YAML file's overrides of the defaults, then `--set key=value` overrides."""
     values: dict[str, Any] = {}
     if path is not None:
-        loaded = yaml.safe_load(pathlib.Path(path).read_text())
+        loaded = load_yaml(pathlib.Path(path).read_text())
         if loaded is not None and not isinstance(loaded, Mapping):
             raise SweepConfigError(f"{path}: expected a mapping of sweep config keys")
         values = dict(loaded or {})
