@@ -61,3 +61,14 @@ def test_plot_and_deploy_refuse_bad_paths_with_a_message(tmp_path, capsys):
     assert "not found" in capsys.readouterr().err
     assert cli.main(["deploy", str(tmp_path), "--format", "onnx", "--out", "x.zip"]) == 2
     assert "writes a .onnx file" in capsys.readouterr().err
+
+
+def test_parse_sets_reads_yaml_values_and_names_the_option():
+    import pytest
+
+    from bottlefarm.keyvalue import parse_sets
+
+    assert parse_sets(["latency_steps=2", "friction_range_nm=[0.6, 8e-1]", "k_f=-5e-4"], "realism") == {
+        "latency_steps": 2, "friction_range_nm": [0.6, 0.8], "k_f": -5e-4}
+    with pytest.raises(ValueError, match="--realism expects KEY=VALUE, got 'latency_steps'"):
+        parse_sets(["latency_steps"], "realism")
