@@ -72,6 +72,22 @@ class UnscrewEnv(Env):
     def dt(self) -> float:
         return self.cfg.control_dt_s
 
+    # --- checkpoints ---------------------------------------------------------------------
+    STEP_INPUTS = ("time", "qpos", "qvel", "act", "history", "qacc_warmstart", "plugin_state", "ctrl",
+                   "qfrc_applied", "xfrc_applied", "eq_active", "mocap_pos", "mocap_quat", "userdata")
+    """`mjx.Data` fields that `step` reads from the state it is given: MuJoCo's integration
+    state and inputs. Every other field is recomputed by the step's kinematics or forward pass."""
+
+    def checkpoint_state(self, state: State) -> State:
+        """`state` (on the host, any batch shape) with every `mjx.Data` field but `STEP_INPUTS`
+        zeroed: what a checkpoint must keep to resume bit-identically (tested), about 1/20 of
+        the Data. The farm applies it before writing `state.npz`."""
+        d = state.pipeline_state
+        zeroed = jax.tree_util.tree_map(  # zero-stride views: no memory for the zeros
+            lambda x: np.broadcast_to(np.zeros((), np.asarray(x).dtype), np.shape(x)), d)
+        return state.replace(pipeline_state=zeroed.replace(
+            **{f: getattr(d, f) for f in self.STEP_INPUTS if hasattr(d, f)}))
+
     # --- per-world model ----------------------------------------------------------------
     def world_model(self, params: randomize.WorldParams) -> mjx.Model:
         """The MJX model with this world's pitch and friction (batched under vmap)."""

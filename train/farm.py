@@ -108,6 +108,14 @@ class Farm:
         state = self.init_fn(*self.run_inputs())
         return self.shard(to_host(state)), self.shard(np.zeros((self.n_slots,), bool))
 
+    def host_state(self, state: ppo.TrainState) -> ppo.TrainState:
+        """The state on the host, as `state.npz` keeps it: if the env has
+        `checkpoint_state(env_state)`, the env state passes through it (the MJX env zeroes the
+        fields its next step recomputes, which `results.save_state` then stores as shapes)."""
+        host = to_host(state)
+        compact = getattr(self.env, "checkpoint_state", None)
+        return host if compact is None else host.replace(env_state=compact(host.env_state))
+
     def state_shapes(self) -> ppo.TrainState:
         """The TrainState [S] as ShapeDtypeStructs (no compile), e.g. to restore a checkpoint."""
         return jax.eval_shape(self.init_fn, *self.run_inputs())

@@ -149,7 +149,7 @@ def run_sweep(cfg: SweepConfig, *, resume: bool = False, env: Any = None, show_p
                                  R.metric_rows(metrics, first_update, progress["failed_at"]))
                 _write_checkpoints(cfg, farm, params, progress, metrics[REWARD_KEY][:, -1],
                                    hparams)
-                R.save_state(out / "state.npz", F.to_host(state), progress)
+                R.save_state(out / "state.npz", farm.host_state(state), progress)
                 status = _status(cfg, progress, metrics, compile_s, train_s, steps_this_call,
                                  time.perf_counter() - t_start)
                 R.atomic_write_json(out / "status.json", status)

@@ -152,9 +152,17 @@ def load_run_checkpoint(folder: str | pathlib.Path, stem: str = "params"):
 # --- the whole stacked state --------------------------------------------------------------------
 
 def save_state(path: pathlib.Path, state: Any, progress: Mapping[str, np.ndarray]) -> None:
-    """Leaves of the host TrainState [S, ...] in flatten order, plus `progress` arrays."""
-    leaves = jax.tree_util.tree_leaves(state)
-    arrays = {f"leaf_{i:05d}": np.asarray(x) for i, x in enumerate(leaves)}
+    """Leaves of the host TrainState [S, ...] in flatten order, plus `progress` arrays.
+
+    A leaf that is all zeros is stored as its shape alone (`zero_XXXXX`): env states hold many
+    such arrays (see `Farm.host_state`), and at 12,800 worlds the state is hundreds of MB."""
+    arrays = {}
+    for i, x in enumerate(jax.tree_util.tree_leaves(state)):
+        x = np.asarray(x)
+        if x.size and not x.any():
+            arrays[f"zero_{i:05d}"] = np.asarray(x.shape, np.int64)
+        else:
+            arrays[f"leaf_{i:05d}"] = x
     arrays.update({f"progress_{k}": np.asarray(v) for k, v in progress.items()})
     atomic_write_bytes(path, npz_bytes(arrays))
 
@@ -163,13 +171,18 @@ def load_state(path: pathlib.Path, shapes: Any) -> tuple[Any, dict[str, np.ndarr
     """Inverse of `save_state` against `shapes` (the TrainState as ShapeDtypeStructs)."""
     leaves, treedef = jax.tree_util.tree_flatten(shapes)
     with np.load(path) as z:
-        saved = sorted(k for k in z.files if k.startswith("leaf_"))
-        if len(saved) != len(leaves):
+        saved = {int(k[5:]): k for k in z.files if k.startswith(("leaf_", "zero_"))}
+        if sorted(saved) != list(range(len(leaves))):
             raise ValueError(f"{path} holds {len(saved)} arrays, this sweep's state has "
                              f"{len(leaves)}: it was written by a different env or PPO config")
         arrays = []
-        for name, want in zip(saved, leaves):
-            x = z[name]
+        for i, want in enumerate(leaves):
+            name = saved[i]
+            if name.startswith("zero_"):
+                shape = tuple(int(n) for n in z[name])
+                x = np.zeros(shape, want.dtype)
+            else:
+                x = z[name]
             if x.shape != tuple(want.shape) or x.dtype != want.dtype:
                 raise ValueError(f"{path}: {name} is {x.dtype}{list(x.shape)}, expected "
                                  f"{want.dtype}{list(want.shape)}: a different sweep shape")
