@@ -9,6 +9,7 @@ uninterrupted run (the state holds params, Adam moments, env states and keys).
 
 from __future__ import annotations
 
+import concurrent.futures as cf
 import json
 import pathlib
 import time
@@ -61,8 +62,10 @@ def _network_meta(cfg: SweepConfig, farm, params_run: dict) -> dict[str, Any]:
 
 
 def _write_checkpoints(cfg, farm, params, progress, chunk_reward, hparams) -> None:
-    for run in range(cfg.n_runs):
-        run_params = jax.tree_util.tree_map(lambda x, r=run: x[r], params)
+    """Every run's `params` (and, when its reward improved, `best`) checkpoint; the runs are
+    written by a few threads at once, as each file is fsynced (100 runs: 200-400 files)."""
+    def write(run: int) -> None:
+        run_params = jax.tree_util.tree_map(lambda x: x[run], params)
         reward = float(chunk_reward[run])
         meta = {
             "network": _network_meta(cfg, farm, run_params),
@@ -77,8 +80,11 @@ def _write_checkpoints(cfg, farm, params, progress, chunk_reward, hparams) -> No
         folder = cfg.out_dir / "checkpoints" / f"run_{run:03d}"
         R.write_run_checkpoint(folder, "params", run_params, meta)
         if np.isfinite(reward) and not meta["failed"] and reward > progress["best_reward"][run]:
-            progress["best_reward"][run] = reward
+            progress["best_reward"][run] = reward  # one element per run: no two threads share one
             R.write_run_checkpoint(folder, "best", run_params, meta)
+
+    with cf.ThreadPoolExecutor(max_workers=min(8, cfg.n_runs)) as pool:
+        list(pool.map(write, range(cfg.n_runs)))  # list(): re-raise a failed write
 
 
 def _failed_at(failed_before, failed_now, losses, first_update):
