@@ -55,7 +55,10 @@ Environment:
 from __future__ import annotations
 
 import dataclasses
+import os
 import pathlib
+import subprocess
+import sys
 import tempfile
 import uuid
 import warnings
@@ -106,6 +109,34 @@ def relative_pose(T_world_parent: np.ndarray, T_world_child: np.ndarray) -> np.n
 
 def _transform(T: np.ndarray, **frames: str) -> rr.Transform3D:
     return rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3], **frames)
+
+
+def rerun_cli(*args: str, timeout_s: float = 120.0) -> subprocess.CompletedProcess:
+    """Run the `rerun` CLI of this environment (next to the interpreter, else `python -m
+    rerun`) with `CI=1`, which keeps this background use out of rerun's usage analytics."""
+    exe = pathlib.Path(sys.executable).with_name("rerun")
+    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "rerun"]
+    return subprocess.run([*cmd, *args], capture_output=True, env={**os.environ, "CI": "1"},
+                          timeout=timeout_s)
+
+
+def optimize_rrd(path: pathlib.Path) -> bool:
+    """Rewrite `path` in place with `rerun rrd optimize` (chunks compacted, data unchanged);
+    on failure warn and keep the file as written. Returns whether it was rewritten."""
+    path = pathlib.Path(path)
+    tmp = path.with_name(path.name + ".opt")
+    try:
+        out = rerun_cli("rrd", "optimize", str(path))
+        if out.returncode != 0 or not out.stdout:
+            raise RuntimeError(out.stderr.decode(errors="replace").strip().splitlines()[-1:])
+        tmp.write_bytes(out.stdout)
+        os.replace(tmp, path)
+        return True
+    except (OSError, RuntimeError, subprocess.TimeoutExpired) as err:
+        tmp.unlink(missing_ok=True)
+        warnings.warn(f"rerun rrd optimize {path} failed ({err}); kept the file as written "
+                      f"(rerun 0.41's viewer may then show no robot)", stacklevel=2)
+        return False
 
 
 def write_urdf(directory: pathlib.Path, collision_geometry: bool = False) -> pathlib.Path:
@@ -209,6 +240,7 @@ class RunLogger:
         jpeg_quality: int | None = None,
         transform_batch: int = 64,
         app_id: str = APP_ID,
+        optimize: bool = True,
     ) -> None:
         """
         Args:
@@ -219,6 +251,10 @@ class RunLogger:
             jpeg_quality: compress RGB images to JPEG at this quality (None: raw, lossless).
             transform_batch: robot poses are sent every this many `robot`/`joints` calls (and
                 at `close`); 1 sends each at once (a live viewer lags less, logging is slower).
+            optimize: at `close`, rewrite the file with `rerun rrd optimize` (compacted chunks,
+                same data). rerun 0.41's viewer loads a full run's file as written only
+                partly ("lazy load failed"): its 3D view then shows no robot; the optimized
+                file shows the whole scene.
         """
         self.rrd_path = pathlib.Path(path)
         self.jpeg_quality = jpeg_quality
@@ -234,6 +270,9 @@ class RunLogger:
         self._tf_calls = 0
         self._closed = False
         self._spawned = spawn
+        self._optimize = optimize
+        self.optimized = False
+        """Whether `close` rewrote the file with `rerun rrd optimize`."""
         if not self.enabled:
             return  # RERUN=off: no file, every call a no-op.
         self.rrd_path.parent.mkdir(parents=True, exist_ok=True)
@@ -567,6 +606,8 @@ class RunLogger:
         else:
             self.rec.flush()
         self.rec.disconnect()
+        if self._optimize:
+            self.optimized = optimize_rrd(self.rrd_path)
 
     def __enter__(self) -> "RunLogger":
         return self

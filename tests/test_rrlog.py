@@ -7,11 +7,9 @@ analytics); these tests turn it back on. `CI=1` keeps the `rerun` CLI from recor
 from __future__ import annotations
 
 import dataclasses
-import os
 import pathlib
 import re
 import subprocess
-import sys
 import tempfile
 
 import numpy as np
@@ -41,10 +39,11 @@ def rerun_on(monkeypatch):
 
 
 def _rerun_cli(*args: str) -> subprocess.CompletedProcess:
-    exe = pathlib.Path(sys.executable).with_name("rerun")
-    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "rerun"]
-    env = {**os.environ, "CI": "1"}
-    return subprocess.run([*cmd, *args], capture_output=True, text=True, env=env, timeout=60)
+    from pipeline import rrlog
+
+    out = rrlog.rerun_cli(*args, timeout_s=60)
+    return subprocess.CompletedProcess(out.args, out.returncode, out.stdout.decode(errors="replace"),
+                                       out.stderr.decode(errors="replace"))
 
 
 def _quat_matrix(x, y, z, w) -> np.ndarray:
@@ -64,13 +63,13 @@ def kin():
     return kinematics.load()
 
 
-def _synthetic_run(path: pathlib.Path, kin) -> None:
+def _synthetic_run(path: pathlib.Path, kin, **logger_kw) -> None:
     from pipeline import rrlog
 
     rng = np.random.default_rng(0)
     intr = _Intrinsics()
     q0 = kin.q_from_named(C.PRE_UNSCREW_POSE)
-    with rrlog.RunLogger(path) as log:
+    with rrlog.RunLogger(path, **logger_kw) as log:
         assert log.enabled
         log.stage("obtain positions", 0.0, 1.4)
         T_base_cam = kin.frame_pose(q0, C.CAMERA_LINK).homogeneous
@@ -162,6 +161,31 @@ def test_run_rrd_verifies_and_lists_entities(tmp_path, rerun_on, kin):
     verbose = _rerun_cli("rrd", "print", "-vv", "--entity", "/robot/links/arm_right_2_link", str(path))
     assert verbose.returncode == 0, verbose.stderr
     assert "index_name: sim" in verbose.stdout and "index_name: step" in verbose.stdout
+
+
+def test_close_optimizes_the_file_keeping_its_entities(tmp_path, rerun_on, kin):
+    # rerun 0.41's viewer showed no robot for a full run's file as written ("lazy load
+    # failed") and the whole scene for the same file after `rerun rrd optimize` (headless
+    # screenshots); the rewrite must keep every entity and leave no temporary file.
+    from pipeline import rrlog
+
+    raw, opt = tmp_path / "raw.rrd", tmp_path / "opt.rrd"
+    _synthetic_run(raw, kin, optimize=False)
+    _synthetic_run(opt, kin)
+
+    def entities(path):
+        printed = _rerun_cli("rrd", "print", str(path))
+        assert printed.returncode == 0, printed.stderr
+        return set(re.findall(r" - (/\S*) - ", printed.stdout))
+
+    assert entities(opt) == entities(raw)
+    assert _rerun_cli("rrd", "verify", str(opt)).returncode == 0
+    assert not list(tmp_path.glob("*.opt"))
+    bad = tmp_path / "not_an.rrd"
+    bad.write_bytes(b"not a recording")
+    with pytest.warns(UserWarning, match="kept the file as written"):
+        assert rrlog.optimize_rrd(bad) is False
+    assert bad.read_bytes() == b"not a recording"
 
 
 def test_link_poses_match_rerun_urdf_joints(kin):
