@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from bottlefarm import cli
+from tests.sweep_checks import assert_same_state
 from train import loop, results, sweep
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -27,11 +28,6 @@ def config(out: pathlib.Path, *extra: str) -> sweep.SweepConfig:
 def rows(folder: pathlib.Path) -> list[dict]:
     with open(folder / "metrics.csv", newline="") as f:
         return list(csv.DictReader(f))
-
-
-def state_arrays(folder: pathlib.Path) -> dict[str, np.ndarray]:
-    with np.load(folder / "state.npz") as z:
-        return {k: z[k] for k in z.files}
 
 
 @pytest.fixture(scope="module")
@@ -99,10 +95,7 @@ def test_resume_is_bit_identical_and_deterministic(sweeps):
     loop.run_sweep(config(killed), resume=True, max_chunks=1, show_progress=False)
     loop.run_sweep(config(straight), max_chunks=3, show_progress=False)
     assert rows(killed) == rows(straight)
-    s_killed, s_straight = state_arrays(killed), state_arrays(straight)
-    assert s_killed.keys() == s_straight.keys()
-    for k in s_killed:
-        np.testing.assert_array_equal(s_killed[k], s_straight[k], err_msg=k)
+    assert_same_state(killed, straight)
     # determinism: a separate sweep of the same config gives the same first 6 updates
     assert rows(straight) == [r for r in rows(sweeps["a"]) if int(r["update"]) <= 6]
     other = base / "seed1"

@@ -14,6 +14,7 @@ import jax
 import numpy as np
 import pytest
 
+from tests.sweep_checks import assert_same_state
 from tests.toy_env import ReachEnv
 from train import farm as F
 from train import loop, results, sweep
@@ -84,10 +85,7 @@ def test_checkpoints_and_resume_carry_per_run_ranges(dr_farm, tmp_path):
     loop.run_sweep(config(killed), resume=True, show_progress=False)
     loop.run_sweep(config(straight), show_progress=False)
     assert (killed / "metrics.csv").read_text() == (straight / "metrics.csv").read_text()
-    with np.load(killed / "state.npz") as zk, np.load(straight / "state.npz") as zs:
-        assert zk.files == zs.files
-        for k in zk.files:
-            np.testing.assert_array_equal(zk[k], zs[k], err_msg=k)
+    assert_same_state(killed, straight)
     # The loop's first chunk is the fixture's chunk: same program, same inputs.
     m = results.read_metrics(straight / "metrics.csv")
     np.testing.assert_array_equal(m["train/value_loss"][:, 0],

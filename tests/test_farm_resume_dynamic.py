@@ -12,6 +12,7 @@ import pathlib
 import jax
 import numpy as np
 
+from tests.sweep_checks import assert_same_state
 from train import farm as F
 from train import loop, results, sweep
 
@@ -34,10 +35,7 @@ def test_dynamic_resume_from_the_compact_state_is_bit_identical(tmp_path):
     loop.run_sweep(config(killed), resume=True, show_progress=False)
     loop.run_sweep(config(straight), show_progress=False)
     assert (killed / "metrics.csv").read_text() == (straight / "metrics.csv").read_text()
-    with np.load(killed / "state.npz") as zk, np.load(straight / "state.npz") as zs:
-        assert zk.files == zs.files
-        for k in zk.files:
-            np.testing.assert_array_equal(zk[k], zs[k], err_msg=k)
+    assert_same_state(killed, straight)
 
 
 def test_checkpoint_state_keeps_the_step_inputs(tmp_path):
