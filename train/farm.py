@@ -136,15 +136,17 @@ class Farm:
 
     def start_compile(self, sizes: Sequence[int]) -> None:
         """Compile the chunks of `sizes` updates in a worker thread from the state's shapes, so
-        the compile overlaps `init_state` (XLA compiles without the GIL); `chunk` and
-        `compile_chunk` wait for them. Sizes already compiled or started are skipped."""
+        the compile (and the init trace behind those shapes) overlaps `init_state` (XLA
+        compiles without the GIL); `chunk` and `compile_chunk` wait for them. Sizes already
+        compiled or started are skipped."""
         todo = sorted(set(int(n) for n in sizes) - set(self.compiled))
         if not todo:
             return
-        state, failed = self.input_shapes()
         pool = cf.ThreadPoolExecutor(max_workers=1, thread_name_prefix="farm-compile")
+        shapes = pool.submit(self.input_shapes)  # one worker: done before the compiles start
         for n in todo:
-            self.compiled[n] = pool.submit(lambda n=n: self.chunk_fn.lower(state, failed, n).compile())
+            self.compiled[n] = pool.submit(
+                lambda n=n: self.chunk_fn.lower(*shapes.result(), n).compile())
         pool.shutdown(wait=False)
 
     def compile_chunk(self, state: ppo.TrainState, failed: jax.Array, n_updates: int) -> float:
