@@ -271,8 +271,6 @@ class RunLogger:
         self._closed = False
         self._spawned = spawn
         self._optimize = optimize
-        self.optimized = False
-        """Whether `close` rewrote the file with `rerun rrd optimize`."""
         if not self.enabled:
             return  # RERUN=off: no file, every call a no-op.
         self.rrd_path.parent.mkdir(parents=True, exist_ok=True)
@@ -607,7 +605,7 @@ class RunLogger:
             self.rec.flush()
         self.rec.disconnect()
         if self._optimize:
-            self.optimized = optimize_rrd(self.rrd_path)
+            optimize_rrd(self.rrd_path)
 
     def __enter__(self) -> "RunLogger":
         return self
