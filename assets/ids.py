@@ -19,7 +19,9 @@ class ArmIds:
     q_high: np.ndarray
     finger_qpos: np.ndarray  # [2]
     finger_ctrl: np.ndarray  # [2]
-    grasp_body: int  # body of the grasp frame
+    grasp_site: int  # site at the grasp frame (identity pose in it): read poses from this
+    grasp_body: int  # body that carries the grasp site (the grasp frame's own body unless
+    # the lean task scenes fused it into the wrist link: use it for Jacobians, not for poses)
     ft_site: int
     force_adr: int  # sensordata address of the 3-axis wrist force
     torque_adr: int
@@ -55,7 +57,8 @@ def _arm(model: mujoco.MjModel, side: str) -> ArmIds:
         q_high=np.array([j.range[1] for j in joints]),
         finger_qpos=np.array([j.qposadr[0] for j in fingers], int),
         finger_ctrl=np.array([model.actuator(f"{j.name}_pos").id for j in fingers], int),
-        grasp_body=model.body(C.GRASP_FRAME[side]).id,
+        grasp_site=model.site(C.GRASP_SITE[side]).id,
+        grasp_body=int(model.site_bodyid[model.site(C.GRASP_SITE[side]).id]),
         ft_site=model.site(C.FT_SITE[side]).id,
         force_adr=int(force.adr[0]),
         torque_adr=int(torque.adr[0]),

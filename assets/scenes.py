@@ -134,7 +134,7 @@ def _freeze_joints(spec: mujoco.MjSpec, qpos: np.ndarray, joints: tuple[str, ...
 
 
 def unscrew_spec(with_bottle: bool, pitch_m_per_rad: float = C.NOMINAL_PITCH_M_PER_RAD,
-                 lean: bool = False) -> mujoco.MjSpec:
+                 lean: bool = False, fuse_static: bool = False) -> mujoco.MjSpec:
     """Fig. 9 scene for MJX (no contacts, no meshes), with keyframe `pre_unscrew`.
 
     `lean` welds the joints that stay still while unscrewing (`C.IDLE_TASK_JOINTS`: torso, head,
@@ -142,7 +142,14 @@ def unscrew_spec(with_bottle: bool, pitch_m_per_rad: float = C.NOMINAL_PITCH_M_P
     position actuators' control ranges and the IK's clipping keep the arms inside them):
     23 -> 16 dofs and no robot constraint rows, the same kinematics at that pose, and about
     half the physics cost in MJX.
+
+    `fuse_static` (lean only) compiles with MuJoCo's `fusestatic`: bodies without joints merge
+    into their parents (49 -> 20 bodies; the F/T and cap-weld bodies stay, the sensors read the
+    same), so MJX's kinematics has fewer bodies to walk. The grasp frames remain as sites
+    (`ids.ArmIds.grasp_site`); the left one's body is merged into the wrist F/T link.
     """
+    if fuse_static and not lean:
+        raise ValueError("fuse_static applies to lean task scenes only (lean=True)")
     spec = robot.build_robot_spec(collision="none")
     _add_light_and_floor(spec)
     model = spec.compile()
@@ -171,6 +178,7 @@ def unscrew_spec(with_bottle: bool, pitch_m_per_rad: float = C.NOMINAL_PITCH_M_P
             if joint.name not in (C.CAP_SLIDE_JOINT, C.CAP_HINGE_JOINT):
                 joint.frictionloss = 0.0
                 joint.limited = mujoco.mjtLimited.mjLIMITED_FALSE
+    spec.compiler.fusestatic = fuse_static
     spec.add_key(name="pre_unscrew", qpos=_pose_qpos(spec.compile(), C.PRE_UNSCREW_POSE).tolist())
     return spec
 
@@ -210,17 +218,18 @@ def full_task_spec(bottle_xy: tuple[float, float] = C.FULL_TASK_BOTTLE_XY_M,
 
 
 @functools.lru_cache(maxsize=None)
-def load(name: str, lean: bool = False) -> mujoco.MjModel:
+def load(name: str, lean: bool = False, fuse_static: bool = False) -> mujoco.MjModel:
     """Compiled scene by name (cached; do not mutate the returned model, copy it).
 
-    `lean` (task scenes only) is `unscrew_spec`'s smaller model for the MJX env and its twin.
+    `lean` and `fuse_static` (task scenes only) are `unscrew_spec`'s smaller models for the MJX
+    env and its twin.
     """
-    if lean and name not in ("unscrew", "unscrew_thread"):
+    if (lean or fuse_static) and name not in ("unscrew", "unscrew_thread"):
         raise ValueError(f"lean applies to the task scenes 'unscrew' and 'unscrew_thread', not {name!r}")
     if name == "unscrew":
-        return unscrew_spec(with_bottle=False, lean=lean).compile()
+        return unscrew_spec(with_bottle=False, lean=lean, fuse_static=fuse_static).compile()
     if name == "unscrew_thread":
-        return unscrew_spec(with_bottle=True, lean=lean).compile()
+        return unscrew_spec(with_bottle=True, lean=lean, fuse_static=fuse_static).compile()
     if name == "full_task":
         return full_task_spec().compile()
     raise ValueError(f"unknown scene {name!r}; expected one of {SCENES}")

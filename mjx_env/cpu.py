@@ -30,7 +30,7 @@ class Gripper:
 
 
 def grasp_pose(data: mujoco.MjData, arm: I.ArmIds) -> tuple[np.ndarray, np.ndarray]:
-    return data.xmat[arm.grasp_body].reshape(3, 3).copy(), data.xpos[arm.grasp_body].copy()
+    return data.site_xmat[arm.grasp_site].reshape(3, 3).copy(), data.site_xpos[arm.grasp_site].copy()
 
 
 def wrist_force_world(data: mujoco.MjData, arm: I.ArmIds) -> np.ndarray:
@@ -67,7 +67,8 @@ class UnscrewSim:
     def __init__(self, scene: str = "unscrew", cfg: T.TaskConfig | None = None):
         self.cfg = T.check_scene(scene, cfg or T.TaskConfig())
         self.scene = scene
-        self.model = scenes.load(scene, lean=self.cfg.lean_scene).__copy__()
+        self.model = scenes.load(scene, lean=self.cfg.lean_scene,
+                                 fuse_static=self.cfg.lean_scene and self.cfg.fuse_static).__copy__()
         self.cfg.apply_to_model(self.model)
         self.data = mujoco.MjData(self.model)
         self._ik_data = mujoco.MjData(self.model)
@@ -139,7 +140,7 @@ class UnscrewSim:
             mujoco.mj_comPos(self.model, d)
             R, p = grasp_pose(d, a)
             err = np.concatenate([p_target - p, T.orientation_error(R_target, R)])
-            mujoco.mj_jacBody(self.model, d, jacp, jacr, a.grasp_body)
+            mujoco.mj_jacSite(self.model, d, jacp, jacr, a.grasp_site)
             J = np.concatenate([jacp, jacr])[:, a.dof]
             q = np.clip(q + T.dls_step(J, err, self.cfg.ik_damping), a.q_low, a.q_high)
         singular = T.min_singular_value(J) < self.cfg.singular_threshold

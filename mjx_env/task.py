@@ -124,10 +124,16 @@ class TaskConfig:
     Newton steps already match the CPU twin (which keeps `solver_iterations`) to 1e-4 rad."""
     mjx_ls_iterations: int = 8
     """Line-search iterations in the MJX env."""
+    mjx_solver_tolerance: float = 1e-8
+    """Solver tolerance in the MJX env (MuJoCo's `opt.tolerance`); a vmapped batch stops
+    iterating once every world is below it."""
     lean_scene: bool = True
     """Task scene with the idle joints (torso, head, fingers) welded at the Fig. 9 pose and no
     robot joint friction or limits (`assets.scenes.unscrew_spec(lean=True)`): 16 instead of 23
     dofs, same kinematics, about half the physics cost. False keeps the full robot."""
+    fuse_static: bool = True
+    """In the lean scene, merge jointless bodies into their parents (MuJoCo `fusestatic`:
+    49 -> 20 bodies, same dynamics and sensor readings; `assets.scenes.unscrew_spec`)."""
     max_episode_steps: int = 100
     """Truncation limit in control steps."""
     success_tol_rad: float = 0.05
@@ -167,6 +173,7 @@ class TaskConfig:
             "solver_ls_iterations": self.solver_ls_iterations >= 1,
             "mjx_solver_iterations": self.mjx_solver_iterations >= 1,
             "mjx_ls_iterations": self.mjx_ls_iterations >= 1,
+            "mjx_solver_tolerance": 0 <= self.mjx_solver_tolerance < 1,
             "max_episode_steps": self.max_episode_steps >= 1,
             "success_tol_rad": self.success_tol_rad > 0,
             "ik_iters": self.ik_iters >= 1,

@@ -33,7 +33,8 @@ class UnscrewEnv(Env):
     def __init__(self, scene: str = "unscrew", cfg: T.TaskConfig | None = None):
         self.cfg = T.check_scene(scene, cfg or T.TaskConfig())
         self.scene = scene
-        mj_model = scenes.load(scene, lean=self.cfg.lean_scene).__copy__()
+        mj_model = scenes.load(scene, lean=self.cfg.lean_scene,
+                                 fuse_static=self.cfg.lean_scene and self.cfg.fuse_static).__copy__()
         self.cfg.apply_to_model(mj_model)
         self.mj_model = mj_model
         self.ids = I.scene_ids(mj_model)
@@ -41,6 +42,7 @@ class UnscrewEnv(Env):
         self.k_b_n = cpu.calibrate_k_b(mj_model) if self.has_thread else 0.0
         mj_model.opt.iterations = self.cfg.mjx_solver_iterations
         mj_model.opt.ls_iterations = self.cfg.mjx_ls_iterations
+        mj_model.opt.tolerance = self.cfg.mjx_solver_tolerance
         self.mjx_model = mjx.put_model(mj_model)
         mj_data = mujoco.MjData(mj_model)
         mujoco.mj_resetDataKeyframe(mj_model, mj_data, mj_model.key("pre_unscrew").id)
@@ -52,7 +54,8 @@ class UnscrewEnv(Env):
         self._arm_ctrl = jnp.stack([jnp.asarray(a_l.ctrl), jnp.asarray(a_r.ctrl)])
         self._q_low = jnp.asarray(np.stack([a_l.q_low, a_r.q_low]), jnp.float32)
         self._q_high = jnp.asarray(np.stack([a_l.q_high, a_r.q_high]), jnp.float32)
-        self._grasp_body = (a_l.grasp_body, a_r.grasp_body)
+        self._grasp_site = (a_l.grasp_site, a_r.grasp_site)
+        self._grasp_body = (a_l.grasp_body, a_r.grasp_body)  # carries the site (Jacobians)
         self._actuated_qpos = jnp.asarray(self.ids.actuated_qpos)
 
     # --- brax.envs.Env interface --------------------------------------------------------
@@ -100,8 +103,8 @@ class UnscrewEnv(Env):
 
     def _poses(self, d: mjx.Data) -> tuple[jax.Array, jax.Array]:
         """Grasp-frame rotations `[2, 3, 3]` and positions `[2, 3]` (left, right)."""
-        b = jnp.array(self._grasp_body)
-        return d.xmat[b], d.xpos[b]
+        s = jnp.array(self._grasp_site)
+        return d.site_xmat[s], d.site_xpos[s]
 
     def _force_z(self, d: mjx.Data) -> jax.Array:
         a = self.ids.right

@@ -6,6 +6,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import mjx_env
+from mjx_env import cpu
 from tests.conftest import BATCH
 
 
@@ -71,6 +72,5 @@ def test_thread_releases_cap_past_pi_and_cap_lifts_off():
         sim.data.ctrl[right.ctrl] = q
         for _ in range(25):
             mujoco.mj_step(sim.model, sim.data)
-        sim.grippers["right"].p = sim.data.xpos[right.grasp_body].copy()
-        sim.grippers["right"].R = sim.data.xmat[right.grasp_body].reshape(3, 3).copy()
+        sim.grippers["right"].R, sim.grippers["right"].p = cpu.grasp_pose(sim.data, right)
     assert sim.thread_state()["cap_z_m"] > z_before + 0.02
