@@ -36,8 +36,7 @@ def time_farm(cfg: SweepConfig) -> dict[str, Any]:
 
     t0 = time.perf_counter()
     farm = F.build_farm(cfg)
-    sizes = [min(cfg.chunk_updates, cfg.n_updates - i)
-             for i in range(0, cfg.n_updates, cfg.chunk_updates)]
+    sizes = cfg.chunk_sizes()
     farm.start_compile(sizes)  # in a worker thread, overlapping the init
     state, failed = farm.init_state()
     jax.block_until_ready(state)

@@ -101,7 +101,6 @@ def _deploy(args: argparse.Namespace) -> int:
 
 
 def _pipeline(args: argparse.Namespace) -> int:
-    os.environ.setdefault("MUJOCO_GL", "egl")  # before anything imports mujoco
     from pipeline import run
 
     try:
@@ -116,7 +115,6 @@ def _pipeline(args: argparse.Namespace) -> int:
 
 
 def _gap(args: argparse.Namespace) -> int:
-    os.environ.setdefault("MUJOCO_GL", "egl")
     rest = list(args.rest)
     if "--grid" in rest:
         rest.remove("--grid")
@@ -290,10 +288,10 @@ def enable_compile_cache() -> str | None:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
-    if "jax" not in sys.modules:  # in-process callers (tests) keep their own JAX config
-        from mjx_env.xla import prepare_jax
+    from mjx_env.xla import prepare_jax
 
-        prepare_jax()
+    prepare_jax()  # MUJOCO_GL=egl; XLA flags only if JAX is not imported yet
+    if "jax" not in sys.modules:  # in-process callers (tests) keep their own JAX config
         enable_compile_cache()
     if argv[:1] == ["gap"]:  # its own parsers (evaluation.gap / evaluation.robustness) take the rest
         return _gap(argparse.Namespace(rest=argv[1:]))

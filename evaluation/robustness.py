@@ -171,6 +171,7 @@ def plot_heatmaps(res: dict[str, Any], out: pathlib.Path) -> None:
     df = (F[1] - F[0]) if F.size > 1 else 1.0
     extent = (F[0] - df / 2, F[-1] + df / 2, P[0] - dp / 2, P[-1] + dp / 2)
     max_steps = res["max_episode_steps"]
+    marks = set()  # which training-range marks were drawn, for the legend line
     for k, label in enumerate(labels):
         r = res["policies"][label]
         for row, (key, cmap, vmax, title) in enumerate((
@@ -187,7 +188,9 @@ def plot_heatmaps(res: dict[str, Any], out: pathlib.Path) -> None:
             box = r.get("training_box")
             if box:
                 (p0, p1), (f0, f1) = box["pitch_mm_per_turn"], box["friction_nm"]
-                if p1 - p0 < 1e-6 or f1 - f0 < 1e-6:  # no DR: the one trained world
+                no_dr = p1 - p0 < 1e-6 or f1 - f0 < 1e-6  # the one trained world
+                marks.add("x" if no_dr else "box")
+                if no_dr:
                     ax.plot([(f0 + f1) / 2], [(p0 + p1) / 2], "rx", markersize=10, markeredgewidth=2)
                 else:
                     ax.add_patch(mpatches.Rectangle((f0, p0), f1 - f0, p1 - p0, fill=False,
@@ -197,8 +200,10 @@ def plot_heatmaps(res: dict[str, Any], out: pathlib.Path) -> None:
             ax.set_xlabel("cap friction (N·m)")
             ax.set_ylabel("thread pitch (mm/turn)")
             fig.colorbar(im, ax=ax, fraction=0.046)
-    fig.suptitle(f"{res['env']}, {res['episodes_per_cell']} episodes/cell\n(red dashed: training DR range; x: the one "
-                 "training world without DR)", fontsize=10)
+    legend = [text for mark, text in (("box", "red dashed: training DR range"),
+                                       ("x", "x: the one training world without DR")) if mark in marks]
+    title = f"{res['env']}, {res['episodes_per_cell']} episodes/cell"
+    fig.suptitle(title + (f"\n({'; '.join(legend)})" if legend else ""), fontsize=10)
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=110)

@@ -19,6 +19,7 @@ CPU_SCHEDULER_FLAG = "--xla_cpu_enable_concurrency_optimized_scheduler=false"
 def prepare_jax() -> bool:
     """Set the flags above unless JAX is already imported (then warn if the CPU flag is
     missing: it can no longer take effect). Returns True when the flags are in effect."""
+    os.environ.setdefault("MUJOCO_GL", "egl")
     flags = os.environ.get("XLA_FLAGS", "")
     has_flag = "xla_cpu_enable_concurrency_optimized_scheduler" in flags
     if "jax" in sys.modules:
@@ -28,5 +29,4 @@ def prepare_jax() -> bool:
         return has_flag
     if not has_flag:
         os.environ["XLA_FLAGS"] = f"{flags} {CPU_SCHEDULER_FLAG}".strip()
-    os.environ.setdefault("MUJOCO_GL", "egl")
     return True

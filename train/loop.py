@@ -118,7 +118,7 @@ def run_sweep(cfg: SweepConfig, *, resume: bool = False, env: Any = None, show_p
     else:
         if writer:
             save_resolved(cfg, out / "config.yaml")
-        farm.start_compile([min(cfg.chunk_updates, cfg.n_updates)])  # overlaps the init
+        farm.start_compile(cfg.chunk_sizes())  # both chunk lengths, overlapping the init
         state, failed = farm.init_state()
         progress = {"updates_done": np.int64(0), "failed": np.zeros(cfg.n_runs, bool),
                     "failed_at": np.full(cfg.n_runs, -1, np.int64),
@@ -136,7 +136,7 @@ def run_sweep(cfg: SweepConfig, *, resume: bool = False, env: Any = None, show_p
     compile_s, train_s, steps_this_call, chunks = 0.0, 0.0, 0, 0
     try:
         while done_updates < cfg.n_updates and (max_chunks is None or chunks < max_chunks):
-            n = min(cfg.chunk_updates, cfg.n_updates - done_updates)
+            n = cfg.chunk_sizes(done_updates)[0]
             compile_s += farm.compile_chunk(state, failed, n)
             t0 = time.perf_counter()
             failed_before = progress["failed_at"]

@@ -81,6 +81,11 @@ class SweepConfig:
         """Jitted chunks per run (the last may be shorter, which compiles a second program)."""
         return math.ceil(self.n_updates / self.chunk_updates)
 
+    def chunk_sizes(self, updates_done: int = 0) -> list[int]:
+        """Updates in each chunk still to run after `updates_done` (the last may be shorter)."""
+        return [min(self.chunk_updates, self.n_updates - i)
+                for i in range(updates_done, self.n_updates, self.chunk_updates)]
+
     @property
     def out_dir(self) -> pathlib.Path:
         """Where results, checkpoints and the resolved config are written."""
