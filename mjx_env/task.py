@@ -119,14 +119,14 @@ class TaskConfig:
     solver_ls_iterations: int = 50
     """Solver line-search iterations (`opt.ls_iterations`)."""
     mjx_solver_iterations: int = 8
-    """Solver iterations in the MJX env. MJX's vmapped solver runs until every world meets
-    MuJoCo's 1e-8 tolerance, which float32 rarely does, so it spends all `iterations`; 8
-    Newton steps already match the CPU twin (which keeps `solver_iterations`) to 1e-4 rad."""
+    """Solver iterations in the MJX env (the CPU twin keeps `solver_iterations`); 8 Newton
+    steps match the CPU twin to 1e-4 rad."""
     mjx_ls_iterations: int = 8
     """Line-search iterations in the MJX env."""
-    mjx_solver_tolerance: float = 1e-8
-    """Solver tolerance in the MJX env (MuJoCo's `opt.tolerance`); a vmapped batch stops
-    iterating once every world is below it."""
+    mjx_solver_tolerance: float = 1e-6
+    """Solver tolerance in the MJX env (MuJoCo's `opt.tolerance`). A vmapped batch iterates
+    until every world is below it; at MuJoCo's 1e-8, which float32 rarely reaches, it always
+    spends all `mjx_solver_iterations`. 1e-6 keeps the twin's 1e-4 rad agreement."""
     lean_scene: bool = True
     """Task scene with the idle joints (torso, head, fingers) welded at the Fig. 9 pose and no
     robot joint friction or limits (`assets.scenes.unscrew_spec(lean=True)`): 16 instead of 23

@@ -115,3 +115,28 @@ def test_lean_task_scene_keeps_the_fig9_kinematics(name):
     assert np.all(lean.dof_frictionloss[robot_dofs] == 0) and not lean.jnt_limited[lean.joint(C.ARM_JOINTS["left"][0]).id]
     with pytest.raises(ValueError, match="lean"):
         scenes.load("full_task", lean=True)
+
+
+def test_fused_lean_scene_runs_the_same_dynamics():
+    """`fuse_static` merges jointless bodies (fewer bodies for MJX) without changing the
+    motion, the grasp-site poses or the wrist F/T readings under moving arm targets."""
+    plain = scenes.load("unscrew_thread", lean=True)
+    fused = scenes.load("unscrew_thread", lean=True, fuse_static=True)
+    assert fused.nbody < plain.nbody / 2 and fused.nv == plain.nv and fused.nu == plain.nu
+    runs = []
+    for m in (plain, fused):
+        d = mujoco.MjData(m)
+        mujoco.mj_resetDataKeyframe(m, d, m.key("pre_unscrew").id)
+        ctrl0 = d.ctrl.copy()
+        trace = []
+        for k in range(40):
+            d.ctrl[:] = ctrl0 + 0.1 * np.sin(0.2 * k + np.arange(m.nu))
+            for _ in range(5):
+                mujoco.mj_step(m, d)
+            sites = [np.concatenate([d.site(C.GRASP_SITE[s]).xpos, d.site(C.GRASP_SITE[s]).xmat]) for s in C.SIDES]
+            trace.append(np.concatenate([d.qpos, *sites, d.sensordata]))
+        runs.append(np.array(trace))
+    assert np.abs(runs[0][:, : plain.nq] - runs[0][0, : plain.nq]).max() > 0.05  # it moved
+    np.testing.assert_allclose(runs[1], runs[0], atol=1e-6, rtol=1e-6)
+    with pytest.raises(ValueError, match="lean"):
+        scenes.unscrew_spec(with_bottle=True, fuse_static=True)
