@@ -133,7 +133,7 @@ def _quickstart(args: argparse.Namespace) -> int:
     try:
         quickstart.main(out=args.out, config=args.config, sets=args.set or [], pipeline_runs=args.pipeline_runs,
                         gap_runs=args.gap_runs, force=args.force)
-    except (FileExistsError, SweepConfigError) as e:
+    except (FileExistsError, SweepConfigError, quickstart.MissingDependencyError) as e:
         print(f"bottlefarm quickstart: {e}", file=sys.stderr)
         return 2
     return 0

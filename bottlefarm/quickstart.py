@@ -8,12 +8,33 @@ which is never overwritten without --force.
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import pathlib
 import shutil
 import time
 
 from mjx_env.xla import prepare_jax
+
+
+# What the steps after training import, found (not imported: OMPL 1.7 must stay out of this
+# process, see pipeline/planning.py) before any compile, so a missing one fails in seconds.
+STEP_MODULES = {"stable_baselines3": "deploy", "torch": "deploy", "pinocchio": "pipeline (pin)",
+                "ompl": "pipeline (ompl==1.7.0)", "cv2": "pipeline (opencv-python-headless)",
+                "rerun": "pipeline (rerun-sdk)", "matplotlib": "figures"}
+
+
+class MissingDependencyError(RuntimeError):
+    """A package a quickstart step needs is not installed."""
+
+
+def check_dependencies() -> None:
+    missing = [f"{mod} (for {use})" for mod, use in STEP_MODULES.items()
+               if importlib.util.find_spec(mod) is None]
+    if missing:
+        raise MissingDependencyError(
+            "missing packages, needed after training: " + ", ".join(missing)
+            + "; install the project with `pip install -e .` (see the README's first command)")
 
 
 def _gpu_present() -> bool:
@@ -25,6 +46,7 @@ def _gpu_present() -> bool:
 def main(out: str = "results/quickstart", config: str | None = None, sets: list[str] | None = None,
          pipeline_runs: int | None = None, gap_runs: int | None = None, force: bool = False) -> dict:
     prepare_jax()
+    check_dependencies()
     root = pathlib.Path(out)
     if root.exists() and any(root.iterdir()):
         if not force:

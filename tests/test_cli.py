@@ -63,6 +63,21 @@ def test_plot_and_deploy_refuse_bad_paths_with_a_message(tmp_path, capsys):
     assert "writes a .onnx file" in capsys.readouterr().err
 
 
+def test_quickstart_names_a_missing_package_before_training(tmp_path, capsys, monkeypatch):
+    import importlib.util
+
+    from bottlefarm import quickstart
+
+    quickstart.check_dependencies()  # this environment has them all
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda m, *a: None if m == "rerun" else real(m, *a))
+    out = tmp_path / "qs"
+    assert cli.main(["quickstart", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "rerun (for pipeline (rerun-sdk))" in err and "pinocchio" not in err
+    assert not out.exists()  # failed before the sweep folder or any compile
+
+
 def test_parse_sets_reads_yaml_values_and_names_the_option():
     import pytest
 
