@@ -1,3 +1,5 @@
+import os
+
 from bottlefarm import cli
 
 
@@ -52,6 +54,23 @@ def test_prepare_jax_after_jax_warns_when_the_flag_is_missing(monkeypatch):
     monkeypatch.delenv("XLA_FLAGS", raising=False)
     with pytest.warns(UserWarning, match="imported before"):
         assert prepare_jax() is False  # jax is already imported in the test process
+
+
+def test_prepare_jax_picks_egl_only_where_libegl_is_found(monkeypatch):
+    import ctypes.util
+
+    from mjx_env.xla import prepare_jax
+
+    monkeypatch.delenv("MUJOCO_GL", raising=False)
+    monkeypatch.setattr(ctypes.util, "find_library", lambda name: None)
+    prepare_jax()  # a GPU server without libEGL: mujoco's import must not be pointed at EGL
+    assert "MUJOCO_GL" not in os.environ
+    monkeypatch.setattr(ctypes.util, "find_library", lambda name: "libEGL.so.1" if name == "EGL" else None)
+    prepare_jax()
+    assert os.environ["MUJOCO_GL"] == "egl"
+    monkeypatch.setenv("MUJOCO_GL", "glfw")
+    prepare_jax()  # a user's choice stays
+    assert os.environ["MUJOCO_GL"] == "glfw"
 
 
 def test_plot_and_deploy_refuse_bad_paths_with_a_message(tmp_path, capsys):

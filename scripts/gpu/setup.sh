@@ -14,6 +14,7 @@
 python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade \
   --target "$PWD/.site" .whl_gpu/*.whl || return 1
 export PYTHONPATH="$PWD/.site:$PWD" BOTTLEFARM_ROBOT_DATA="$PWD/.robotdata" PYTHONUNBUFFERED=1
+export MUJOCO_GL="${MUJOCO_GL:-glfw}"  # no EGL loaders there; the MJX work renders nothing
 export OUT="${OUT:-$PWD/results/gpu}"
 mkdir -p "$OUT"
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
