@@ -47,6 +47,7 @@ def _arm(model: mujoco.MjModel, side: str) -> ArmIds:
     joints = [model.joint(j) for j in C.ARM_JOINTS[side]]
     names = {model.joint(j).name for j in range(model.njnt)}
     fingers = [model.joint(j) for j in C.FINGER_JOINTS[side] if j in names]  # none in lean scenes
+    grasp_site = model.site(C.GRASP_SITE[side]).id
     force = model.sensor(C.FORCE_SENSOR[side])
     torque = model.sensor(C.TORQUE_SENSOR[side])
     return ArmIds(
@@ -57,8 +58,8 @@ def _arm(model: mujoco.MjModel, side: str) -> ArmIds:
         q_high=np.array([j.range[1] for j in joints]),
         finger_qpos=np.array([j.qposadr[0] for j in fingers], int),
         finger_ctrl=np.array([model.actuator(f"{j.name}_pos").id for j in fingers], int),
-        grasp_site=model.site(C.GRASP_SITE[side]).id,
-        grasp_body=int(model.site_bodyid[model.site(C.GRASP_SITE[side]).id]),
+        grasp_site=grasp_site,
+        grasp_body=int(model.site_bodyid[grasp_site]),
         ft_site=model.site(C.FT_SITE[side]).id,
         force_adr=int(force.adr[0]),
         torque_adr=int(torque.adr[0]),

@@ -14,7 +14,6 @@ import numpy as np
 
 from assets import constants as C
 from assets import ids as I
-from assets import scenes
 from mjx_env import task as T
 
 
@@ -67,9 +66,7 @@ class UnscrewSim:
     def __init__(self, scene: str = "unscrew", cfg: T.TaskConfig | None = None):
         self.cfg = T.check_scene(scene, cfg or T.TaskConfig())
         self.scene = scene
-        self.model = scenes.load(scene, lean=self.cfg.lean_scene,
-                                 fuse_static=self.cfg.lean_scene and self.cfg.fuse_static).__copy__()
-        self.cfg.apply_to_model(self.model)
+        self.model = self.cfg.task_model(scene)
         self.data = mujoco.MjData(self.model)
         self._ik_data = mujoco.MjData(self.model)
         self.ids = I.scene_ids(self.model)

@@ -197,6 +197,15 @@ class TaskConfig:
     def control_dt_s(self) -> float:
         return self.n_substeps * self.timestep_s
 
+    def task_model(self, scene: str):
+        """A copy of `scene`'s task model as this config builds it (lean, fused), options set."""
+        from assets import scenes
+
+        model = scenes.load(scene, lean=self.lean_scene,
+                            fuse_static=self.lean_scene and self.fuse_static).__copy__()
+        self.apply_to_model(model)
+        return model
+
     def apply_to_model(self, model) -> None:
         """Write the physics options into a (copied) `mujoco.MjModel`."""
         model.opt.timestep = self.timestep_s

@@ -21,7 +21,6 @@ from brax.envs.base import Env, State
 from mujoco import mjx
 
 from assets import ids as I
-from assets import scenes
 from mjx_env import cpu
 from mjx_env import randomize
 from mjx_env import task as T
@@ -33,9 +32,7 @@ class UnscrewEnv(Env):
     def __init__(self, scene: str = "unscrew", cfg: T.TaskConfig | None = None):
         self.cfg = T.check_scene(scene, cfg or T.TaskConfig())
         self.scene = scene
-        mj_model = scenes.load(scene, lean=self.cfg.lean_scene,
-                                 fuse_static=self.cfg.lean_scene and self.cfg.fuse_static).__copy__()
-        self.cfg.apply_to_model(mj_model)
+        mj_model = self.cfg.task_model(scene)
         self.mj_model = mj_model
         self.ids = I.scene_ids(mj_model)
         self.has_thread = self.ids.thread_eq is not None
