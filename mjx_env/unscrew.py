@@ -166,17 +166,18 @@ class UnscrewEnv(Env):
         def one_iter(q, _):
             dk = mjx.com_pos(m, mjx.kinematics(m, d.replace(qpos=d.qpos.at[self._arm_qpos].set(q))))
             R, p = self._poses(dk)
-            q_new, sig = [], []
+            q_new, jac = [], []
             for k in range(2):
                 jacp, jacr = mjx.jac(m, dk, p[k], self._grasp_body[k])
                 J = jnp.concatenate([jacp.T, jacr.T])[:, self._arm_dof[k]]
                 err = jnp.concatenate([p_t[k] - p[k], T.orientation_error(R_t[k], R[k], xp=jnp)])
                 q_new.append(jnp.clip(q[k] + T.dls_step(J, err, cfg.ik_damping, xp=jnp), self._q_low[k], self._q_high[k]))
-                sig.append(T.min_singular_value(J, xp=jnp))
-            return jnp.stack(q_new), jnp.stack(sig)
+                jac.append(J)
+            return jnp.stack(q_new), jnp.stack(jac)
 
-        q, sig = jax.lax.scan(one_iter, d.qpos[self._arm_qpos], None, length=cfg.ik_iters)
-        return q, sig[-1] < cfg.singular_threshold
+        q, jac = jax.lax.scan(one_iter, d.qpos[self._arm_qpos], None, length=cfg.ik_iters)
+        # Singularity from the last iteration's Jacobians only (as the CPU twin): one SVD per arm.
+        return q, T.min_singular_value(jac[-1], xp=jnp) < cfg.singular_threshold
 
     def step(self, state: State, action: jax.Array) -> State:
         cfg, info = self.cfg, state.info

@@ -32,8 +32,33 @@ VALUE_NET_GAIN = 1.0
 _HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
 
 
+def orthogonal(key: jax.Array, shape: tuple[int, int], scale: float = 1.0) -> jax.Array:
+    """`jax.nn.initializers.orthogonal(scale)(key, shape)` (same draw, same Q), without LAPACK.
+
+    The Q of a normal matrix's QR with R's diagonal made positive, as jax's initializer makes
+    it, is the Gram-Schmidt basis of its columns; it is built here by classical Gram-Schmidt
+    applied twice (orthogonal to float32 rounding). Batched (vmapped) QR on jax's CPU runs
+    LAPACK on XLA's intra-op pool and fans out into that same pool; with two workers (a 2-core
+    machine) two such QRs at once left every worker waiting and the farm's init hung.
+    """
+    n_rows, n_cols = shape
+    tall = n_rows >= n_cols
+    a = jax.random.normal(key, (n_rows, n_cols) if tall else (n_cols, n_rows), jnp.float32)
+    m = a.shape[1]
+
+    def column(j, q):
+        earlier = q * (jnp.arange(m) < j)
+        v = a[:, j]
+        for _ in range(2):
+            v = v - earlier @ (earlier.T @ v)
+        return q.at[:, j].set(v / jnp.linalg.norm(v))
+
+    q = jax.lax.fori_loop(0, m, column, jnp.zeros_like(a))
+    return scale * (q if tall else q.T)
+
+
 def _dense_init(key: jax.Array, n_in: int, n_out: int, gain: float) -> dict[str, jax.Array]:
-    kernel = jax.nn.initializers.orthogonal(scale=gain)(key, (n_in, n_out), jnp.float32)
+    kernel = orthogonal(key, (n_in, n_out), scale=gain)
     return {"kernel": kernel, "bias": jnp.zeros((n_out,), jnp.float32)}
 
 

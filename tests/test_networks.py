@@ -1,0 +1,35 @@
+"""The networks' orthogonal init: jax's initializer's values, without LAPACK in the program."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from tests.toy_env import ReachEnv
+from train import ppo
+from train.config import PPOConfig
+from train.networks import orthogonal
+
+
+@pytest.mark.parametrize("shape", [(24, 64), (64, 64), (64, 2), (64, 1), (3, 5)])
+def test_orthogonal_matches_jax_initializer(shape):
+    for seed in range(3):
+        key = jax.random.PRNGKey(seed)
+        ours = np.asarray(orthogonal(key, shape, scale=np.sqrt(2.0)))
+        ref = np.asarray(jax.nn.initializers.orthogonal(scale=np.sqrt(2.0))(key, shape, jnp.float32))
+        np.testing.assert_allclose(ours, ref, atol=2e-5)
+        small = min(shape)
+        gram = ours.T @ ours if shape[0] >= shape[1] else ours @ ours.T
+        np.testing.assert_allclose(gram, 2.0 * np.eye(small), atol=1e-5)
+
+
+def test_batched_init_program_calls_no_lapack():
+    """A vmapped QR runs LAPACK on XLA's CPU intra-op pool, which fans out into that same pool;
+    two at once on a 2-core machine deadlocked the farm's init (both workers waiting)."""
+    train = ppo.make_train(PPOConfig(n_envs=2, n_steps=8, batch_size=8), ReachEnv())
+    keys = jax.random.split(jax.random.PRNGKey(0), 4)
+    text = jax.jit(jax.vmap(train.init)).lower(keys).as_text()
+    assert "lapack" not in text.lower()
+    assert "custom_call" not in text
