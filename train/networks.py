@@ -33,43 +33,45 @@ _HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
 
 
 def orthogonal(key: jax.Array, shape: tuple[int, int], scale: float = 1.0) -> jax.Array:
-    """`jax.nn.initializers.orthogonal(scale)(key, shape)` (same draw, same Q), without LAPACK.
+    """`jax.nn.initializers.orthogonal(scale)(key, shape)` (same draw, same Q), without LAPACK."""
+    return orthogonal_kernels([key], [shape], [scale])[0]
 
-    The Q of a normal matrix's QR with R's diagonal made positive, as jax's initializer makes
-    it, is the Gram-Schmidt basis of its columns; it is built here by classical Gram-Schmidt
-    applied twice (orthogonal to float32 rounding). Batched (vmapped) QR on jax's CPU runs
-    LAPACK on XLA's intra-op pool and fans out into that same pool; with two workers (a 2-core
-    machine) two such QRs at once left every worker waiting and the farm's init hung.
+
+def orthogonal_kernels(keys: Sequence[jax.Array], shapes: Sequence[tuple[int, int]],
+                       scales: Sequence[float]) -> list[jax.Array]:
+    """Kernels [n_in, n_out] as `jax.nn.initializers.orthogonal` draws them, all in one batched
+    Gram-Schmidt (one small loop to compile for the whole network).
+
+    jax's initializer takes the Q of a normal matrix's QR with R's diagonal made positive: the
+    Gram-Schmidt basis of its columns, built here by classical Gram-Schmidt applied twice
+    (orthogonal to float32 rounding). Zero rows and columns pad the draws to one shape and
+    change no real column. Not `jnp.linalg.qr`: a vmapped QR on jax's CPU runs LAPACK on XLA's
+    intra-op pool and fans out into that same pool; with two workers (a 2-core machine) two such
+    QRs at once left every worker waiting, and the farm's init hung.
     """
-    n_rows, n_cols = shape
-    tall = n_rows >= n_cols
-    a = jax.random.normal(key, (n_rows, n_cols) if tall else (n_cols, n_rows), jnp.float32)
-    m = a.shape[1]
+    draws = [jax.random.normal(key, (n_in, n_out) if n_in >= n_out else (n_out, n_in), jnp.float32)
+             for key, (n_in, n_out) in zip(keys, shapes)]
+    rows, cols = max(d.shape[0] for d in draws), max(d.shape[1] for d in draws)
+    a = jnp.stack([jnp.pad(d, ((0, rows - d.shape[0]), (0, cols - d.shape[1]))) for d in draws])
 
     def column(j, q):
-        earlier = q * (jnp.arange(m) < j)
-        v = a[:, j]
+        earlier = q * (jnp.arange(cols) < j)
+        v = a[:, :, j]
         for _ in range(2):
-            v = v - earlier @ (earlier.T @ v)
-        return q.at[:, j].set(v / jnp.linalg.norm(v))
+            v = v - jnp.einsum("lrc,lc->lr", earlier, jnp.einsum("lrc,lr->lc", earlier, v))
+        norm = jnp.linalg.norm(v, axis=-1, keepdims=True)
+        return q.at[:, :, j].set(jnp.where(norm > 0, v / jnp.where(norm > 0, norm, 1.0), 0.0))
 
-    q = jax.lax.fori_loop(0, m, column, jnp.zeros_like(a))
-    return scale * (q if tall else q.T)
+    q = jax.lax.fori_loop(0, cols, column, jnp.zeros_like(a))
+    kernels = []
+    for i, ((n_in, n_out), scale) in enumerate(zip(shapes, scales)):
+        qi = q[i, :max(n_in, n_out), :min(n_in, n_out)]
+        kernels.append(scale * (qi if n_in >= n_out else qi.T))
+    return kernels
 
 
-def _dense_init(key: jax.Array, n_in: int, n_out: int, gain: float) -> dict[str, jax.Array]:
-    kernel = orthogonal(key, (n_in, n_out), scale=gain)
-    return {"kernel": kernel, "bias": jnp.zeros((n_out,), jnp.float32)}
-
-
-def _mlp_init(key: jax.Array, n_in: int, hidden_sizes: Sequence[int]) -> dict[str, Any]:
-    """Layers keyed "0", "2", ... as in SB3's `nn.Sequential(Linear, Tanh, Linear, Tanh)`."""
-    keys = jax.random.split(key, len(hidden_sizes))
-    sizes = [n_in, *hidden_sizes]
-    return {
-        str(2 * i): _dense_init(keys[i], sizes[i], sizes[i + 1], HIDDEN_GAIN)
-        for i in range(len(hidden_sizes))
-    }
+def _layer(kernel: jax.Array) -> dict[str, jax.Array]:
+    return {"kernel": kernel, "bias": jnp.zeros((kernel.shape[1],), jnp.float32)}
 
 
 def init_params(
@@ -79,17 +81,25 @@ def init_params(
     hidden_sizes: Sequence[int] = (64, 64),
     log_std_init: float = 0.0,
 ) -> Params:
-    """Fresh params as SB3's `ActorCriticPolicy(ortho_init=True)` draws them (same law)."""
+    """Fresh params as SB3's `ActorCriticPolicy(ortho_init=True)` draws them (same law); MLP
+    layers keyed "0", "2", ... as in SB3's `nn.Sequential(Linear, Tanh, Linear, Tanh)`."""
     k_pi, k_vf, k_action, k_value = jax.random.split(key, 4)
     del key
-    latent = hidden_sizes[-1]
+    sizes = [obs_size, *hidden_sizes]
+    hidden = [(sizes[i], sizes[i + 1]) for i in range(len(hidden_sizes))]
+    n, latent = len(hidden), hidden_sizes[-1]
+    kernels = orthogonal_kernels(
+        [*jax.random.split(k_pi, n), *jax.random.split(k_vf, n), k_action, k_value],
+        [*hidden, *hidden, (latent, action_size), (latent, 1)],
+        [HIDDEN_GAIN] * (2 * n) + [ACTION_NET_GAIN, VALUE_NET_GAIN])
+    layers = [_layer(k) for k in kernels]
     return {
         "mlp_extractor": {
-            "policy_net": _mlp_init(k_pi, obs_size, hidden_sizes),
-            "value_net": _mlp_init(k_vf, obs_size, hidden_sizes),
+            "policy_net": {str(2 * i): layers[i] for i in range(n)},
+            "value_net": {str(2 * i): layers[n + i] for i in range(n)},
         },
-        "action_net": _dense_init(k_action, latent, action_size, ACTION_NET_GAIN),
-        "value_net": _dense_init(k_value, latent, 1, VALUE_NET_GAIN),
+        "action_net": layers[2 * n],
+        "value_net": layers[2 * n + 1],
         "log_std": jnp.full((action_size,), log_std_init, jnp.float32),
     }
 

@@ -1,0 +1,28 @@
+"""Where a farm's start-up goes, step by step and without the compile thread (run from the repo
+root: `python3 scripts/gpu/profile_init.py configs/paper_kinematic.yaml`): jax backend, env build,
+per-run inputs, the init program's trace, compile and run, the host round trip, then the chunk's
+trace and compile. On this 2-core CPU (paper_kinematic): init trace 2.3 s, compile 9.3 s."""
+import sys
+import time
+from mjx_env import xla
+xla.prepare_jax()
+import jax
+def lap(msg, t=[time.perf_counter()]):
+    now = time.perf_counter(); print(f"{msg:28s} {now - t[0]:6.2f} s", flush=True); t[0] = now
+jax.numpy.ones(1).block_until_ready(); lap("jax backend")
+from train import farm as F
+from train.sweep import load_sweep
+lap("imports")
+cfg = load_sweep(sys.argv[1], ["out=/tmp/x"])
+farm = F.build_farm(cfg); lap("build_farm (env make)")
+inputs = farm.run_inputs(); lap("run_inputs")
+lo = farm.init_fn.lower(*inputs); lap("init trace+lower")
+ex = lo.compile(); lap("init compile")
+st = ex(*inputs); jax.block_until_ready(st); lap("init execute")
+h = F.to_host(st); lap("to_host")
+s = farm.shard(h); jax.block_until_ready(s); lap("shard")
+shapes = farm.input_shapes(); lap("input_shapes (eval_shape)")
+print("state MB", sum(x.nbytes for x in jax.tree_util.tree_leaves(h)) / 1e6, flush=True)
+n = cfg.chunk_sizes()[0]
+lo = farm.chunk_fn.lower(*shapes, n); lap(f"chunk({n}) trace+lower")
+lo.compile(); lap(f"chunk({n}) compile")
