@@ -45,6 +45,12 @@ class UnscrewEnv(Env):
         mujoco.mj_resetDataKeyframe(mj_model, mj_data, mj_model.key("pre_unscrew").id)
         self._qpos0 = jnp.asarray(mj_data.qpos, jnp.float32)
         self._data0 = mjx.make_data(mj_model)
+        # The reset pose's kinematics, once on the CPU (pitch and friction do not enter them):
+        # without jitter a reset then traces no kinematics, which the init and every chunk's
+        # auto-reset would otherwise compile (MJX's kinematics agree within 1e-6, checked).
+        mj_data.ctrl[:] = mj_data.qpos[np.asarray(self.ids.actuated_qpos)]
+        mujoco.mj_kinematics(mj_model, mj_data)
+        self._reset_data = mjx.put_data(mj_model, mj_data)
         a_l, a_r = self.ids.left, self.ids.right
         self._arm_qpos = jnp.stack([jnp.asarray(a_l.qpos), jnp.asarray(a_r.qpos)])  # [2, 7]
         self._arm_dof = np.stack([a_l.dof, a_r.dof])
@@ -132,14 +138,16 @@ class UnscrewEnv(Env):
         k_world, k_jit, k_obs, k_next = jax.random.split(rng, 4)
         params = randomize.sample_world(k_world, self.cfg, dr)
         m = self.world_model(params)
-        qpos = self._qpos0
         if self.cfg.init_jitter_rad > 0:
+            qpos = self._qpos0
             off = randomize.arm_jitter(k_jit, self.cfg).reshape(2, 7)
             q_arm = jnp.clip(qpos[self._arm_qpos] + off, self._q_low, self._q_high)
             qpos = qpos.at[self._arm_qpos].set(q_arm)
-        d = self._data0.replace(qpos=qpos, ctrl=qpos[self._actuated_qpos])
-        # Poses need only kinematics; the first physics step computes the rest.
-        d = mjx.kinematics(m, d)
+            d = self._data0.replace(qpos=qpos, ctrl=qpos[self._actuated_qpos])
+            # Poses need only kinematics; the first physics step computes the rest.
+            d = mjx.kinematics(m, d)
+        else:
+            d = self._reset_data
         R, p = self._poses(d)
         zero = jnp.zeros(())
         info = {

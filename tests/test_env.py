@@ -112,3 +112,21 @@ def test_brax_training_wrappers_autoreset(kin_env):
         s = step(s, jnp.full((3, 2), 0.5))
     assert np.all(np.asarray(s.done) == 1) and np.all(np.asarray(s.info["truncation"]) == 1)
     np.testing.assert_allclose(np.asarray(s.obs), obs0, atol=1e-5)  # auto-reset to the start pose
+
+
+def test_reset_kinematics_match_mjx(thread_env):
+    """Without jitter a reset takes the pose's kinematics computed once on the CPU; they are
+    MJX's kinematics of that pose (pitch and friction do not enter them). With jitter the reset
+    computes them in MJX, and its poses move with the drawn offsets."""
+    from mujoco import mjx
+
+    env = thread_env.env
+    d = jax.jit(env.reset)(jax.random.PRNGKey(0)).pipeline_state
+    ref = jax.jit(lambda: mjx.kinematics(env.mjx_model, env._data0.replace(
+        qpos=env._qpos0, ctrl=env._qpos0[env._actuated_qpos])))()
+    for field in ("qpos", "ctrl", "xpos", "xmat", "xquat", "site_xpos", "site_xmat", "geom_xpos"):
+        np.testing.assert_allclose(getattr(d, field), getattr(ref, field), atol=1e-5, err_msg=field)
+    jitter = mjx_env.make("unscrew_thread", init_jitter_rad=0.05)
+    dj = jax.jit(jitter.reset)(jax.random.PRNGKey(0)).pipeline_state
+    moved = np.abs(np.asarray(dj.site_xpos) - np.asarray(d.site_xpos)).max()
+    assert 1e-4 < moved < 0.2
