@@ -58,7 +58,10 @@ class UnscrewEnv(Env):
         self._q_low = jnp.asarray(np.stack([a_l.q_low, a_r.q_low]), jnp.float32)
         self._q_high = jnp.asarray(np.stack([a_l.q_high, a_r.q_high]), jnp.float32)
         self._grasp_site = (a_l.grasp_site, a_r.grasp_site)
-        self._grasp_body = (a_l.grasp_body, a_r.grasp_body)  # carries the site (Jacobians)
+        # The arm dofs' joints (hinges, one dof each) for the IK's geometric Jacobians.
+        self._arm_jnt = np.asarray(mj_model.dof_jntid)[self._arm_dof]  # [2, 7]
+        if not np.all(np.asarray(mj_model.jnt_type)[self._arm_jnt] == mujoco.mjtJoint.mjJNT_HINGE):
+            raise ValueError(f"scene {scene!r}: the IK's Jacobians expect hinge arm joints")
         self._actuated_qpos = jnp.asarray(self.ids.actuated_qpos)
 
     # --- brax.envs.Env interface --------------------------------------------------------
@@ -172,12 +175,11 @@ class UnscrewEnv(Env):
         cfg = self.cfg
 
         def one_iter(q, _):
-            dk = mjx.com_pos(m, mjx.kinematics(m, d.replace(qpos=d.qpos.at[self._arm_qpos].set(q))))
+            dk = mjx.kinematics(m, d.replace(qpos=d.qpos.at[self._arm_qpos].set(q)))
             R, p = self._poses(dk)
             q_new, jac = [], []
             for k in range(2):
-                jacp, jacr = mjx.jac(m, dk, p[k], self._grasp_body[k])
-                J = jnp.concatenate([jacp.T, jacr.T])[:, self._arm_dof[k]]
+                J = self._arm_jacobian(dk, p[k], k)
                 err = jnp.concatenate([p_t[k] - p[k], T.orientation_error(R_t[k], R[k], xp=jnp)])
                 q_new.append(jnp.clip(q[k] + T.dls_step(J, err, cfg.ik_damping, xp=jnp), self._q_low[k], self._q_high[k]))
                 jac.append(J)
@@ -186,6 +188,14 @@ class UnscrewEnv(Env):
         q, jac = jax.lax.scan(one_iter, d.qpos[self._arm_qpos], None, length=cfg.ik_iters)
         # Singularity from the last iteration's Jacobians only (as the CPU twin): one SVD per arm.
         return q, T.min_singular_value(jac[-1], xp=jnp) < cfg.singular_threshold
+
+    def _arm_jacobian(self, d: mjx.Data, point: jax.Array, k: int) -> jax.Array:
+        """Arm `k`'s Jacobian [6, 7] (linear rows, then angular) of a point on its gripper, from
+        MJX's kinematics alone: a hinge's column is (axis x (point - anchor), axis). The same
+        columns as `mjx.jac` / `mj_jacSite` (which take them from `com_pos`'s motion axes;
+        tested), without `com_pos` and the two body-tree scans per IK iteration."""
+        axis, anchor = d.xaxis[self._arm_jnt[k]], d.xanchor[self._arm_jnt[k]]  # [7, 3]
+        return jnp.concatenate([jnp.cross(axis, point - anchor).T, axis.T])
 
     def step(self, state: State, action: jax.Array) -> State:
         cfg, info = self.cfg, state.info

@@ -130,3 +130,32 @@ def test_reset_kinematics_match_mjx(thread_env):
     dj = jax.jit(jitter.reset)(jax.random.PRNGKey(0)).pipeline_state
     moved = np.abs(np.asarray(dj.site_xpos) - np.asarray(d.site_xpos)).max()
     assert 1e-4 < moved < 0.2
+
+
+def test_arm_jacobian_matches_mjx_jac(thread_env):
+    """The IK's Jacobian from the kinematics' joint axes and anchors is `mjx.jac`'s (which
+    takes its columns from `com_pos`) at the grasp sites, over random arm configurations."""
+    from mujoco import mjx
+
+    env = thread_env.env
+    m = env.mjx_model
+    bodies = (env.ids.left.grasp_body, env.ids.right.grasp_body)
+
+    @jax.jit
+    def both(q):
+        d = env._data0.replace(qpos=env._qpos0.at[env._arm_qpos].set(q))
+        d = mjx.com_pos(m, mjx.kinematics(m, d))
+        _, p = env._poses(d)
+        ours = jnp.stack([env._arm_jacobian(d, p[k], k) for k in range(2)])
+        ref = []
+        for k in range(2):
+            jacp, jacr = mjx.jac(m, d, p[k], bodies[k])
+            ref.append(jnp.concatenate([jacp.T, jacr.T])[:, env._arm_dof[k]])
+        return ours, jnp.stack(ref)
+
+    rng = np.random.default_rng(0)
+    low, high = np.asarray(env._q_low), np.asarray(env._q_high)
+    for _ in range(5):
+        ours, ref = both(jnp.asarray(rng.uniform(low, high), jnp.float32))
+        assert np.abs(np.asarray(ref)).max() > 0.1
+        np.testing.assert_allclose(ours, ref, atol=2e-5)
