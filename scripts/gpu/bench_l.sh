@@ -1,12 +1,17 @@
-# GPU call L (next session, one H100, about 7 minutes): where the cold start of the kinematic
-# and the DR study goes (scripts/gpu/profile_init.py, no compile thread), then the DR study cold
-# with XLA's GEMM autotuning off against the defaults in the same call.
+# GPU call L (next session, one H100, about 7 minutes): the studies after session 5's compile
+# cuts (reset without kinematics, IK Jacobians from the kinematics): the DR study
+# (configs/paper.yaml) and the kinematic `unscrew` study (configs/paper_kinematic.yaml), each
+# cold with the persistent cache filling and then warm (a rerun); where the kinematic cold
+# start goes (scripts/gpu/profile_init.py); the env at 16k worlds with the same code.
 source scripts/gpu/setup.sh || exit 1
 nowarp() { grep -v "import warp\|import mujoco_warp"; }
-export BOTTLEFARM_JAX_CACHE=off
-timeout 120 python3 scripts/gpu/profile_init.py configs/paper_kinematic.yaml 2>&1 | nowarp
-timeout 150 python3 scripts/gpu/profile_init.py configs/paper.yaml 2>&1 | nowarp
+export BOTTLEFARM_JAX_CACHE=$PWD/.cache/jax_gpu
+rm -rf "$BOTTLEFARM_JAX_CACHE"
 farm() { timeout $1 python3 -m bottlefarm.cli bench farm --config configs/$2.yaml --out $OUT/$3.json "${@:4}" 2>&1 | nowarp | tr '\r' '\n' | grep -v "^ *[0-9]*%\|it/s" | tail -3; }
+farm 100 paper_kinematic farm_kinematic_cold --no-sb3
+farm 60 paper_kinematic farm_kinematic_warm --no-sb3
 farm 150 paper farm_cold --no-sb3
-XLA_FLAGS=--xla_gpu_autotune_level=0 farm 150 paper farm_cold_autotune0 --no-sb3
+farm 90 paper farm_warm --no-sb3
+BOTTLEFARM_JAX_CACHE=off timeout 60 python3 scripts/gpu/profile_init.py configs/paper_kinematic.yaml 2>&1 | nowarp
+BOTTLEFARM_JAX_CACHE=off timeout 90 python3 -m bottlefarm.cli bench env --batch-sizes 16384 --out $OUT/env_16k.json 2>&1 | nowarp
 ls -la $OUT
