@@ -177,13 +177,14 @@ class UnscrewEnv(Env):
         def one_iter(q, _):
             dk = mjx.kinematics(m, d.replace(qpos=d.qpos.at[self._arm_qpos].set(q)))
             R, p = self._poses(dk)
-            q_new, jac = [], []
-            for k in range(2):
-                J = self._arm_jacobian(dk, p[k], k)
-                err = jnp.concatenate([p_t[k] - p[k], T.orientation_error(R_t[k], R[k], xp=jnp)])
-                q_new.append(jnp.clip(q[k] + T.dls_step(J, err, cfg.ik_damping, xp=jnp), self._q_low[k], self._q_high[k]))
-                jac.append(J)
-            return jnp.stack(q_new), jnp.stack(jac)
+            jac = jnp.stack([self._arm_jacobian(dk, p[k], k) for k in range(2)])  # [2, 6, 7]
+            err = jnp.stack([jnp.concatenate([p_t[k] - p[k], T.orientation_error(R_t[k], R[k], xp=jnp)])
+                             for k in range(2)])
+            # Both arms in one batched solve (and below one batched SVD): on jax's CPU each is a
+            # LAPACK call that fans out into XLA's intra-op pool, and two at once can leave a
+            # 2-core machine's two workers waiting on each other (see networks.orthogonal_kernels).
+            dq = jax.vmap(lambda J, e: T.dls_step(J, e, cfg.ik_damping, xp=jnp))(jac, err)
+            return jnp.clip(q + dq, self._q_low, self._q_high), jac
 
         q, jac = jax.lax.scan(one_iter, d.qpos[self._arm_qpos], None, length=cfg.ik_iters)
         # Singularity from the last iteration's Jacobians only (as the CPU twin): one SVD per arm.
