@@ -68,11 +68,18 @@ def main(env_name: str = "unscrew_thread", batch_sizes=(1024, 4096, 16384, 32768
         }
         rows.append(row)
         _write(out, env_name, n_sub, dev, n_steps, rows, env)  # a killed run keeps the sizes done
-        print(f"{n:>7} worlds  env {row['physics_steps_per_s'] / 1e6:6.2f}M phys/s "
-              f"({row['control_steps_per_s'] / 1e3:8.1f}k ctrl/s, compile {env_compile:5.1f}s)  "
-              f"bare {row['bare_physics_steps_per_s'] / 1e6:6.2f}M phys/s  overhead {100 * row['overhead_vs_bare']:5.1f}%",
+        print(f"{n:>7} worlds  env {_rate(row['physics_steps_per_s'])} phys/s "
+              f"({_rate(row['control_steps_per_s'])} ctrl/s, compile {env_compile:5.1f}s)  "
+              f"bare {_rate(row['bare_physics_steps_per_s'])} phys/s  overhead {100 * row['overhead_vs_bare']:5.1f}%",
               flush=True)
     return _write(out, env_name, n_sub, dev, n_steps, rows, env)
+
+
+def _rate(per_s: float) -> str:
+    """Steps/s with a unit: '3.89M', '155.7k', '7.5k', '12' (padded to one width)."""
+    if per_s >= 1e6:
+        return f"{per_s / 1e6:6.2f}M"
+    return f"{per_s / 1e3:6.1f}k" if per_s >= 1e3 else f"{per_s:7.0f}"
 
 
 def _write(out, env_name, n_sub, dev, n_steps, rows, env=None) -> dict:

@@ -17,7 +17,7 @@ it). Curves are padded with their final value to a common length, and compared:
 - `steps_to_goal_diff`: mean steps until |pi - dtheta| < the env's `success_tol_rad`, real - sim;
 - `success_rate` of each (sim: the env's success; real: the stage's, the cap released and lifted
   off) and `goal_reached_rate` (the same angle criterion for both);
-- `final_angle_error_rad`: |mean final angle real - mean final angle sim|.
+- `final_angle_gap_rad`: |mean final angle real - mean final angle sim|.
 
 Writes `<out_dir>/fig11.png` (mean +- std bands, goal pi dashed, and the mean curves' difference
 below, like the paper's figure) and `<out_dir>/gap.json` (the metrics, both mean/std curves, the
@@ -113,7 +113,7 @@ def gap_metrics(sim: Curves, real: Curves, tol_rad: float) -> dict[str, Any]:
         "steps": length, "goal_rad": GOAL_RAD, "success_tol_rad": tol_rad,
         "rmse_rad": float(np.sqrt(np.mean((ms - mr) ** 2))), "max_abs_diff_rad": float(np.max(np.abs(ms - mr))),
         "steps_to_goal_diff": diff,
-        "final_angle_error_rad": abs(b["final_angle_rad_mean"] - a["final_angle_rad_mean"]),
+        "final_angle_gap_rad": abs(b["final_angle_rad_mean"] - a["final_angle_rad_mean"]),
         "sim": a, "real": b,
     }
 
@@ -317,7 +317,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except CheckpointError as e:
         print(f"bottlefarm gap: {e}", file=sys.stderr)
         return 2
-    keys = ("rmse_rad", "steps_to_goal_diff", "final_angle_error_rad")
+    keys = ("rmse_rad", "steps_to_goal_diff", "final_angle_gap_rad")
     print(json.dumps({**{k: res[k] for k in keys},
                       **{f"{s}_{k}": res[s][k] for s in ("sim", "real")
                          for k in ("success_rate", "steps_to_goal_mean")}}, indent=2))

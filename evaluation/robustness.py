@@ -288,7 +288,7 @@ def run_grid(policies_by_label: Mapping[str, str | pathlib.Path | policies.Loade
 
 
 def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.ArgumentParser:
-    p = parser or argparse.ArgumentParser(prog="bottlefarm gap grid", description=__doc__.split("\n")[0])
+    p = parser or argparse.ArgumentParser(prog="bottlefarm gap --grid", description=__doc__.split("\n")[0])
     p.add_argument("--policy", action="append", required=True, metavar="[LABEL=]PATH",
                    help="policy (SB3 zip, checkpoint or sweep folder), repeatable; LABEL defaults to the file name")
     p.add_argument("--pitch-range", type=float, nargs=2, default=DEFAULT_PITCH_MM, metavar=("LOW", "HIGH"),
@@ -323,7 +323,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         pols = parse_policies(args.policy)
     except ValueError as e:
-        print(f"bottlefarm gap grid: {e}", file=sys.stderr)
+        print(f"bottlefarm gap --grid: {e}", file=sys.stderr)
         return 2
     P, F = grid_axes(tuple(args.pitch_range), tuple(args.friction_range), args.pitches, args.frictions)
     from deploy.convert import CheckpointError
@@ -332,7 +332,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         res = run_grid(pols, P, F, args.out, episodes=args.episodes, seed=args.seed, batch_size=args.batch_size,
                        side=args.side)
     except (CheckpointError, ValueError) as e:
-        print(f"bottlefarm gap grid: {e}", file=sys.stderr)
+        print(f"bottlefarm gap --grid: {e}", file=sys.stderr)
         return 2
     print(json.dumps({k: {"overall_success_rate": v["overall_success_rate"]} for k, v in res["policies"].items()}, indent=2))
     print(f"wrote {pathlib.Path(args.out) / res['png']}, {pathlib.Path(args.out) / res['json']}")

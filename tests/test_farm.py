@@ -102,6 +102,11 @@ def test_resume_is_bit_identical_and_deterministic(sweeps):
     loop.run_sweep(config(other, "seed=1"), max_chunks=1, show_progress=False)
     loss = [r["train/value_loss"] for r in rows(other)]
     assert loss != [r["train/value_loss"] for r in rows(straight) if int(r["update"]) <= 2]
+    # --resume of a finished sweep trains nothing and says so in this call's numbers
+    before = rows(sweeps["a"])
+    status = loop.run_sweep(config(sweeps["a"]), resume=True, show_progress=False)
+    assert status["done"] and status["this_call"]["env_steps"] == 0
+    assert rows(sweeps["a"]) == before
 
 
 def test_plot_and_compare_write_files(sweeps, tmp_path, capsys):

@@ -83,7 +83,7 @@ def test_sim_curves_against_themselves_have_no_gap(opening, kin_env):
     for a in sim.angles:
         assert a[0] == 0.0 and abs(math.pi - a[-1]) < 0.05 and a.shape[0] == steps[0] + 1
     m = gap.gap_metrics(sim, sim, 0.05)
-    assert m["rmse_rad"] == 0.0 and m["steps_to_goal_diff"] == 0.0 and m["final_angle_error_rad"] == 0.0
+    assert m["rmse_rad"] == 0.0 and m["steps_to_goal_diff"] == 0.0 and m["final_angle_gap_rad"] == 0.0
     assert m["sim"]["success_rate"] == m["real"]["success_rate"] == 1.0
 
 
@@ -94,7 +94,7 @@ def test_padding_and_metrics_by_hand():
     m = gap.gap_metrics(a, b, 0.05)
     diff = np.array([0.0, 0.5, 2.12, 1.12, -0.01])
     assert m["steps"] == 5 and m["rmse_rad"] == pytest.approx(np.sqrt(np.mean(diff**2)))
-    assert m["steps_to_goal_diff"] == 2.0 and m["final_angle_error_rad"] == pytest.approx(0.01)
+    assert m["steps_to_goal_diff"] == 2.0 and m["final_angle_gap_rad"] == pytest.approx(0.01)
 
 
 def test_real_loop_gap_is_zero_for_same_seed_and_large_when_mismatched(opening):
@@ -120,7 +120,7 @@ def test_run_gap_writes_fig11_and_json(opening, kin_env, tmp_path):
     assert (tmp_path / "fig11.png").stat().st_size > 10_000
     saved = json.loads((tmp_path / "gap.json").read_text())
     assert saved["rmse_rad"] == pytest.approx(res["rmse_rad"])
-    for key in ("rmse_rad", "steps_to_goal_diff", "final_angle_error_rad", "realism", "policy", "sim_env"):
+    for key in ("rmse_rad", "steps_to_goal_diff", "final_angle_gap_rad", "realism", "policy", "sim_env"):
         assert key in saved, key
     assert saved["sim"]["success_rate"] == 1.0 and saved["sim_env"]["config"]["mode"] == "kinematic"
     assert saved["realism"]["friction_range_nm"] == [0.6, 0.8] and saved["policy"]["kind"] == "sb3_zip"

@@ -12,6 +12,7 @@ from __future__ import annotations
 import concurrent.futures as cf
 import json
 import pathlib
+import sys
 import time
 from typing import Any
 
@@ -104,9 +105,17 @@ def run_sweep(cfg: SweepConfig, *, resume: bool = False, env: Any = None, show_p
     that many chunks of this call, as a kill between chunks would.
     """
     out = _check_out_dir(cfg, resume)
+    t_start = time.perf_counter()
+    status_path = out / "status.json"
+    if resume and status_path.exists():
+        status = json.loads(status_path.read_text())
+        if status.get("updates_done", 0) >= cfg.n_updates:
+            print(f"{out}: the sweep is already finished ({status['updates_done']} of "
+                  f"{cfg.n_updates} updates); nothing to train", file=sys.stderr)
+            return {**status, "this_call": {"compile_s": 0.0, "train_s": 0.0, "wall_s": 0.0,
+                                            "env_steps": 0, "env_steps_per_s": None}}
     from train import farm as F  # JAX and the env only after the config and folder checks
 
-    t_start = time.perf_counter()
     farm = F.build_farm(cfg, env=env)
     writer = F.is_writer()
     if resume:
@@ -167,7 +176,6 @@ def run_sweep(cfg: SweepConfig, *, resume: bool = False, env: Any = None, show_p
     finally:
         if bar is not None:
             bar.close()
-    status_path = out / "status.json"
     return json.loads(status_path.read_text()) if status_path.exists() else {}
 
 
