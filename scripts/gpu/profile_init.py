@@ -1,7 +1,8 @@
 """Where a farm's start-up goes, step by step and without the compile thread (run from the repo
 root: `python3 scripts/gpu/profile_init.py configs/paper_kinematic.yaml`): jax backend, env build,
 per-run inputs, the init program's trace, compile and run, the host round trip, then the chunk's
-trace and compile. On this 2-core CPU (paper_kinematic): init trace 2.3 s, compile 9.3 s."""
+trace and compile. On this 2-core CPU (paper_kinematic, session 5): init trace 0.7 s, compile
+6.0 s; chunk trace 7.7 s, compile 24.2 s."""
 import sys
 import time
 from mjx_env import xla
