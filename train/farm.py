@@ -104,8 +104,14 @@ class Farm:
         return jax.tree_util.tree_map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *params)
 
     def init_state(self) -> tuple[ppo.TrainState, jax.Array]:
-        """Fresh TrainState [S] and failed flags [S] (all False), sharded over 'runs'."""
-        state = self.init_fn(*self.run_inputs())
+        """Fresh TrainState [S] and failed flags [S] (all False), sharded over 'runs'.
+
+        The init program runs on the host's CPU whatever the accelerator (its inputs are put
+        there): it is small and runs once, so its compile stays off the accelerator's compiler,
+        which is busy with the chunk (`start_compile`), and the initial values do not depend
+        on the accelerator. (Checked on 2 host devices: env constants made on one, the init run
+        on the other.)"""
+        state = self.init_fn(*jax.device_put(self.run_inputs(), _host_device()))
         return self.shard(to_host(state)), self.shard(np.zeros((self.n_slots,), bool))
 
     def host_state(self, state: ppo.TrainState) -> ppo.TrainState:
@@ -164,6 +170,15 @@ class Farm:
         """`n_updates` PPO updates of every run (see module docstring)."""
         self.compile_chunk(state, failed, n_updates)
         return self.compiled[n_updates](state, failed)
+
+
+def _host_device() -> jax.Device:
+    """The first CPU device, or the default device where jax has no CPU backend
+    (`JAX_PLATFORMS=cuda`)."""
+    try:
+        return jax.devices("cpu")[0]
+    except RuntimeError:
+        return jax.devices()[0]
 
 
 def make_sharding(devices: Sequence[jax.Device] | None = None) -> NamedSharding:
