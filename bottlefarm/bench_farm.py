@@ -1,9 +1,10 @@
 """`bottlefarm bench farm`: wall-clock of the 100-run x 100k-step study vs stable-baselines3.
 
 Farm: the sweep config (default configs/paper.yaml, sizes from `--runs`, `--timesteps`) trained
-in its jitted chunks on the visible devices, start-up timed apart from training (`init_s`: init
-program compiled and run while the chunk compiles in a worker thread; `compile_s`: the wait for
-that compile after the init);
+in its jitted chunks on the visible devices, start-up timed apart from training (`init_s`: the
+env and farm built (`build_s`), then the init program compiled and run on the host CPU
+(`init_program_s`) while the chunk compiles in a worker thread; `compile_s`: the wait for that
+compile after the init);
 nothing is written but the JSON. SB3: PPO with the same hyperparameters on the CPU MuJoCo twin
 (`mjx_env.make_gym`), one env per process (n_steps = the farm's samples per update), once alone
 and once as `--sb3-procs` processes at the same time (default one per CPU core, one torch
@@ -36,6 +37,7 @@ def time_farm(cfg: SweepConfig) -> dict[str, Any]:
 
     t0 = time.perf_counter()
     farm = F.build_farm(cfg)
+    build_s = time.perf_counter() - t0
     sizes = cfg.chunk_sizes()
     farm.start_compile(sizes)  # in a worker thread, overlapping the init
     state, failed = farm.init_state()
@@ -55,7 +57,8 @@ def time_farm(cfg: SweepConfig) -> dict[str, Any]:
     return {
         "n_runs": cfg.n_runs, "n_slots": farm.n_slots, "timesteps_per_run": cfg.total_timesteps,
         "n_updates": cfg.n_updates, "chunk_updates": cfg.chunk_updates,
-        "env_steps": steps, "init_s": init_s, "compile_s": compile_s, "train_s": train_s,
+        "env_steps": steps, "init_s": init_s, "build_s": build_s,
+        "init_program_s": init_s - build_s, "compile_s": compile_s, "train_s": train_s,
         "wall_s": init_s + compile_s + train_s, "chunk_s": chunk_s,
         "env_steps_per_s": steps / train_s,
         "final_ep_rew_mean": float(np.nanmean(final)), "failed_runs": int(np.sum(

@@ -140,6 +140,8 @@ def test_bench_farm_tiny(sweeps, tmp_path):
     farm, sb3 = result["farm"], result["sb3"]
     assert farm["env_steps"] == 4 * 2048 and farm["n_updates"] == 4 and len(farm["chunk_s"]) == 2
     assert farm["env_steps_per_s"] > 0 and farm["compile_s"] >= 0
+    assert 0 < farm["build_s"] < farm["init_s"]
+    assert farm["init_program_s"] == pytest.approx(farm["init_s"] - farm["build_s"])
     assert [r["env_steps"] for r in sb3["parallel"]["runs"]] == [64, 64]
     assert sb3["alone"]["env_steps_per_s"] > 0
     assert sb3["study_env_steps"] == 4 * 2048 and sb3["ten_million_steps_s_extrapolated"] > 0
