@@ -237,8 +237,9 @@ def build_farm(cfg: SweepConfig, env: Any = None,
     donate = (0,) if devices[0].platform != "cpu" else ()  # CPU buffers cannot be donated
     farm = Farm(
         cfg=cfg, env=env, sharding=sharding, n_slots=n_slots,
-        # Init runs once on the default device and is then sharded (a sharded init hung on jax
-        # 0.10's CPU when the orthogonal init still called LAPACK; see networks.orthogonal_kernels).
+        # Init runs once on the host CPU (`init_state`) and is then sharded (a sharded init hung
+        # on jax 0.10's CPU when the orthogonal init still called LAPACK; see
+        # networks.orthogonal_kernels).
         init_fn=jax.jit(jax.vmap(train.init)),
         chunk_fn=jax.jit(make_chunk(train.update_chunk), static_argnums=2,
                          out_shardings=sharding, donate_argnums=donate),
