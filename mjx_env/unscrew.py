@@ -140,15 +140,15 @@ class UnscrewEnv(Env):
         from `dr_params`) or, when None, from the config's ranges (Brax's trainers)."""
         k_world, k_jit, k_obs, k_next = jax.random.split(rng, 4)
         params = randomize.sample_world(k_world, self.cfg, dr)
-        m = self.world_model(params)
         if self.cfg.init_jitter_rad > 0:
             qpos = self._qpos0
             off = randomize.arm_jitter(k_jit, self.cfg).reshape(2, 7)
             q_arm = jnp.clip(qpos[self._arm_qpos] + off, self._q_low, self._q_high)
             qpos = qpos.at[self._arm_qpos].set(q_arm)
             d = self._data0.replace(qpos=qpos, ctrl=qpos[self._actuated_qpos])
-            # Poses need only kinematics; the first physics step computes the rest.
-            d = mjx.kinematics(m, d)
+            # Poses need only kinematics (pitch and friction do not enter them); the first
+            # physics step computes the rest.
+            d = mjx.kinematics(self.mjx_model, d)
         else:
             d = self._reset_data
         R, p = self._poses(d)
