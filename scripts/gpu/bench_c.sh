@@ -4,7 +4,6 @@
 # the machine's cores. Cold compiles. The study comes back as $OUT/paper.tgz (no state.npz).
 source scripts/gpu/setup.sh || exit 1
 export BOTTLEFARM_JAX_CACHE=off
-nowarp() { grep -v "import warp\|import mujoco_warp"; }
 FAST="--xla_gpu_autotune_level=0"
 XLA_FLAGS="$FAST" python3 -c "import jax.numpy as j; print('flags ok', (j.ones(3) @ j.ones(3)))" || FAST=""
 echo "FAST=$FAST"

@@ -4,7 +4,6 @@
 # Cold compiles; rows land in $OUT/env.json and $OUT/env_s3.json as they finish.
 source scripts/gpu/setup.sh || exit 1
 export BOTTLEFARM_JAX_CACHE=off
-nowarp() { grep -v "import warp\|import mujoco_warp"; }
 timeout 380 python3 -m bottlefarm.cli bench env --batch-sizes 16384 1024 4096 32768 --out $OUT/env.json 2>&1 | nowarp
 timeout 150 python3 -m bottlefarm.cli bench env --batch-sizes 16384 --out $OUT/env_s3.json \
   --set fuse_static=false --set mjx_solver_tolerance=1e-8 2>&1 | nowarp

@@ -3,7 +3,6 @@
 # then the no-DR study (configs/paper_no_dr.yaml, `unscrew`, 30 s target) trained for real
 # with its SB3 baseline; that study comes back as $OUT/paper_no_dr.tgz (no state.npz).
 source scripts/gpu/setup.sh || exit 1
-nowarp() { grep -v "import warp\|import mujoco_warp"; }
 export BOTTLEFARM_JAX_CACHE=$PWD/.cache/jax_gpu
 rm -rf "$BOTTLEFARM_JAX_CACHE"
 timeout 200 python3 -m bottlefarm.cli bench farm --config configs/paper.yaml --no-sb3 --out $OUT/farm_cold.json 2>&1 | nowarp

@@ -4,7 +4,6 @@
 # compiles; the study comes back as $OUT/paper_s4.tgz (no state.npz).
 source scripts/gpu/setup.sh || exit 1
 export BOTTLEFARM_JAX_CACHE=off
-nowarp() { grep -v "import warp\|import mujoco_warp"; }
 b() { name=$1; shift; timeout 115 python3 -m bottlefarm.cli bench env --batch-sizes 16384 --out $OUT/env_$name.json "$@" 2>&1 | nowarp | sed "s/^/$name /"; }
 b s4
 b s3 --set fuse_static=false --set mjx_solver_tolerance=1e-8

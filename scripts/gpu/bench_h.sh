@@ -4,7 +4,6 @@
 # as the same-card reference. Cold compiles. One JSON each under $OUT.
 source scripts/gpu/setup.sh || exit 1
 export BOTTLEFARM_JAX_CACHE=off
-nowarp() { grep -v "import warp\|import mujoco_warp"; }
 b() { name=$1; shift; timeout 110 python3 -m bottlefarm.cli bench env --batch-sizes 16384 --out $OUT/env_$name.json "$@" 2>&1 | nowarp | sed "s/^/$name /"; }
 b s4
 timeout 220 python3 -m bottlefarm.cli bench farm --config configs/paper.yaml --sb3-steps 2048 --out $OUT/farm.json 2>&1 | nowarp | tr '\r' '\n' | grep -v "step/s" | tail -20

@@ -3,13 +3,11 @@
 # warm from the cache (a researcher's rerun); the no-DR `unscrew` study (paper_no_dr.yaml, the
 # 30 s target) with its SB3 baseline; last the env at 32k worlds (one SVD per arm now).
 source scripts/gpu/setup.sh || exit 1
-nowarp() { grep -v "import warp\|import mujoco_warp"; }
 PAR=--xla_gpu_enable_llvm_module_compilation_parallelism=true
 XLA_FLAGS=$PAR python3 -c "import jax.numpy as j; j.ones(2).block_until_ready()" 2>/dev/null \
   || { echo "flag $PAR not accepted"; PAR=; }
 export BOTTLEFARM_JAX_CACHE=$PWD/.cache/jax_gpu
 rm -rf "$BOTTLEFARM_JAX_CACHE"
-farm() { timeout $1 python3 -m bottlefarm.cli bench farm --config configs/$2.yaml --out $OUT/$3.json "${@:4}" 2>&1 | nowarp | tr '\r' '\n' | grep -v "^ *[0-9]*%\|it/s" | tail -6; }
 farm 170 paper farm_cold --no-sb3
 [ -n "$PAR" ] && BOTTLEFARM_JAX_CACHE=off XLA_FLAGS=$PAR farm 170 paper farm_cold_par --no-sb3
 farm 120 paper farm_warm --no-sb3

@@ -3,9 +3,7 @@
 # cold with the defaults and with XLA's GEMM autotuning off, same card, to see what the
 # chunk's compile spends there.
 source scripts/gpu/setup.sh || exit 1
-nowarp() { grep -v "import warp\|import mujoco_warp"; }
 export BOTTLEFARM_JAX_CACHE=off
-farm() { timeout $1 python3 -m bottlefarm.cli bench farm --config configs/$2.yaml --out $OUT/$3.json "${@:4}" 2>&1 | nowarp | tr '\r' '\n' | grep -v "^ *[0-9]*%\|it/s" | tail -5; }
 farm 150 paper_kinematic farm_kinematic --sb3-steps 2048
 farm 130 paper farm_cold --no-sb3
 XLA_FLAGS=--xla_gpu_autotune_level=0 farm 130 paper farm_cold_autotune0 --no-sb3

@@ -4,10 +4,8 @@
 # cold with the persistent cache filling and then warm (a rerun); where the kinematic cold
 # start goes (scripts/gpu/profile_init.py); the env at 16k worlds with the same code.
 source scripts/gpu/setup.sh || exit 1
-nowarp() { grep -v "import warp\|import mujoco_warp"; }
 export BOTTLEFARM_JAX_CACHE=$PWD/.cache/jax_gpu
 rm -rf "$BOTTLEFARM_JAX_CACHE"
-farm() { timeout $1 python3 -m bottlefarm.cli bench farm --config configs/$2.yaml --out $OUT/$3.json "${@:4}" 2>&1 | nowarp | tr '\r' '\n' | grep -v "^ *[0-9]*%\|it/s" | tail -3; }
 farm 100 paper_kinematic farm_kinematic_cold --no-sb3
 farm 60 paper_kinematic farm_kinematic_warm --no-sb3
 farm 150 paper farm_cold --no-sb3

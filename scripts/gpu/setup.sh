@@ -18,3 +18,8 @@ export MUJOCO_GL="${MUJOCO_GL:-glfw}"  # no EGL loaders there; the MJX work rend
 export OUT="${OUT:-$PWD/results/gpu}"
 mkdir -p "$OUT"
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
+# mujoco.mjx's own import lines about its optional Warp backend, dropped from the calls' output.
+nowarp() { grep -v "import warp\|import mujoco_warp"; }
+# farm TIMEOUT CONFIG NAME [bench farm flags]: `bench farm` of configs/CONFIG.yaml into
+# $OUT/NAME.json under a timeout, its last summary lines kept (no progress bar).
+farm() { timeout $1 python3 -m bottlefarm.cli bench farm --config configs/$2.yaml --out $OUT/$3.json "${@:4}" 2>&1 | nowarp | tr '\r' '\n' | grep -v "^ *[0-9]*%\|it/s" | tail -6; }
