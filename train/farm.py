@@ -111,7 +111,7 @@ class Farm:
         which is busy with the chunk (`start_compile`), and the initial values do not depend
         on the accelerator. (Checked on 2 host devices: env constants made on one, the init run
         on the other.)"""
-        state = self.init_fn(*jax.device_put(self.run_inputs(), _host_device()))
+        state = self.init_fn(*jax.device_put(self.run_inputs(), host_device()))
         return self.shard(to_host(state)), self.shard(np.zeros((self.n_slots,), bool))
 
     def host_state(self, state: ppo.TrainState) -> ppo.TrainState:
@@ -172,7 +172,7 @@ class Farm:
         return self.compiled[n_updates](state, failed)
 
 
-def _host_device() -> jax.Device:
+def host_device() -> jax.Device:
     """The first CPU device, or the default device where jax has no CPU backend
     (`JAX_PLATFORMS=cuda`)."""
     try:

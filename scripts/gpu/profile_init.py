@@ -16,7 +16,7 @@ from train.sweep import load_sweep
 lap("imports")
 cfg = load_sweep(sys.argv[1], ["out=/tmp/x"])
 farm = F.build_farm(cfg); lap("build_farm (env make)")
-inputs = jax.device_put(farm.run_inputs(), F._host_device()); lap("run_inputs (to the host CPU, as init_state)")
+inputs = jax.device_put(farm.run_inputs(), F.host_device()); lap("run_inputs (to the host CPU, as init_state)")
 lo = farm.init_fn.lower(*inputs); lap("init trace+lower")
 ex = lo.compile(); lap("init compile")
 st = ex(*inputs); jax.block_until_ready(st); lap("init execute")
