@@ -1,9 +1,9 @@
 """The unscrew task as a pure, jittable MJX env following `brax.envs.Env`.
 
 Each `step` is Fig. 8: Eq. 2 targets from the current FK poses, the policy's angle
-increments and (with the thread) the right wrist's force; damped-least-squares IK on MJX
-Jacobians (joint limits, near-singular targets refused); `n_substeps` physics steps (or, in
-kinematic mode, the IK result applied and FK read); then the Eq. 3 observation and Eq. 5
+increments and (with the thread) the right wrist's force; damped-least-squares IK on the arm
+chains' FK and Jacobians (`chain`; joint limits, near-singular targets refused); `n_substeps`
+physics steps (or, in kinematic mode, the IK result applied and the chains' FK read); then the Eq. 3 observation and Eq. 5
 reward. Everything that varies per world (pitch, friction, noise keys) travels in the state,
 so thousands of worlds `vmap`; `reset(rng, dr)` takes the DR ranges as data too
 (`randomize.DRRanges`, from `dr_params`), so vmapped runs may randomize over different ranges.
@@ -21,6 +21,7 @@ from brax.envs.base import Env, State
 from mujoco import mjx
 
 from assets import ids as I
+from mjx_env import chain
 from mjx_env import cpu
 from mjx_env import randomize
 from mjx_env import task as T
@@ -58,10 +59,10 @@ class UnscrewEnv(Env):
         self._q_low = jnp.asarray(np.stack([a_l.q_low, a_r.q_low]), jnp.float32)
         self._q_high = jnp.asarray(np.stack([a_l.q_high, a_r.q_high]), jnp.float32)
         self._grasp_site = (a_l.grasp_site, a_r.grasp_site)
-        # The arm dofs' joints (hinges, one dof each) for the IK's geometric Jacobians.
-        self._arm_jnt = np.asarray(mj_model.dof_jntid)[self._arm_dof]  # [2, 7]
-        if not np.all(np.asarray(mj_model.jnt_type)[self._arm_jnt] == mujoco.mjtJoint.mjJNT_HINGE):
-            raise ValueError(f"scene {scene!r}: the IK's Jacobians expect hinge arm joints")
+        # The IK's forward kinematics and Jacobians: the two arm chains alone (`chain`), not
+        # MJX's whole-tree kinematics (equal within 1e-6, tested).
+        arm_jnt = np.asarray(mj_model.dof_jntid)[self._arm_dof]  # [2, 7]
+        self._chains = chain.ArmChains.from_model(mj_model, arm_jnt, self._grasp_site)
         self._actuated_qpos = jnp.asarray(self.ids.actuated_qpos)
 
     # --- brax.envs.Env interface --------------------------------------------------------
@@ -170,14 +171,13 @@ class UnscrewEnv(Env):
         return State(pipeline_state=d, obs=self._obs(R, p, k_obs), reward=zero, done=zero,
                      metrics=metrics, info=info)
 
-    def _ik(self, m: mjx.Model, d: mjx.Data, R_t: jax.Array, p_t: jax.Array):
-        """DLS IK for both arms; returns joint targets `[2, 7]` and singular flags `[2]`."""
+    def _ik(self, q0: jax.Array, R_t: jax.Array, p_t: jax.Array):
+        """DLS IK for both arms from `q0` [2, 7]; returns joint targets `[2, 7]` and singular
+        flags `[2]`."""
         cfg = self.cfg
 
         def one_iter(q, _):
-            dk = mjx.kinematics(m, d.replace(qpos=d.qpos.at[self._arm_qpos].set(q)))
-            R, p = self._poses(dk)
-            jac = jnp.stack([self._arm_jacobian(dk, p[k], k) for k in range(2)])  # [2, 6, 7]
+            R, p, jac = self._chains.fk(q)  # [2, 3, 3], [2, 3], [2, 6, 7]
             err = jnp.stack([jnp.concatenate([p_t[k] - p[k], T.orientation_error(R_t[k], R[k], xp=jnp)])
                              for k in range(2)])
             # Both arms in one batched solve (and below one batched SVD): on jax's CPU each is a
@@ -186,17 +186,9 @@ class UnscrewEnv(Env):
             dq = jax.vmap(lambda J, e: T.dls_step(J, e, cfg.ik_damping, xp=jnp))(jac, err)
             return jnp.clip(q + dq, self._q_low, self._q_high), jac
 
-        q, jac = jax.lax.scan(one_iter, d.qpos[self._arm_qpos], None, length=cfg.ik_iters)
+        q, jac = jax.lax.scan(one_iter, q0, None, length=cfg.ik_iters)
         # Singularity from the last iteration's Jacobians only (as the CPU twin): one SVD per arm.
         return q, T.min_singular_value(jac[-1], xp=jnp) < cfg.singular_threshold
-
-    def _arm_jacobian(self, d: mjx.Data, point: jax.Array, k: int) -> jax.Array:
-        """Arm `k`'s Jacobian [6, 7] (linear rows, then angular) of a point on its gripper, from
-        MJX's kinematics alone: a hinge's column is (axis x (point - anchor), axis). The same
-        columns as `mjx.jac` / `mj_jacSite` (which take them from `com_pos`'s motion axes;
-        tested), without `com_pos` and the two body-tree scans per IK iteration."""
-        axis, anchor = d.xaxis[self._arm_jnt[k]], d.xanchor[self._arm_jnt[k]]  # [7, 3]
-        return jnp.concatenate([jnp.cross(axis, point - anchor).T, axis.T])
 
     def step(self, state: State, action: jax.Array) -> State:
         cfg, info = self.cfg, state.info
@@ -213,22 +205,25 @@ class UnscrewEnv(Env):
                 f_z = f_z + cfg.ft_noise_n * jax.random.normal(k_ft)
             z_right = T.force_z_target(info["p"][1, 2], f_z, cfg.k_f_m_per_n, self.k_b_n)
             p_t = p_t.at[1, 2].set(z_right)
-        q_t, singular = self._ik(m, d, R_t, p_t)
+        q_t, singular = self._ik(d.qpos[self._arm_qpos], R_t, p_t)
         # Refused targets keep the previous command.
         q_prev = d.ctrl[self._arm_ctrl]
         q_cmd = jnp.where(singular[:, None], q_prev, q_t)
         d = d.replace(ctrl=d.ctrl.at[self._arm_ctrl].set(q_cmd))
 
         if cfg.mode == "kinematic":
-            d = mjx.kinematics(m, d.replace(qpos=d.qpos.at[self._arm_qpos].set(q_cmd)))
+            # The arm chains' FK gives the poses; the Data's derived fields (xpos, site_xpos,
+            # ...) stay those of the reset (`mjx.kinematics(env.mjx_model, d)` brings them up
+            # to date, e.g. to render), as nothing in the task reads them.
+            d = d.replace(qpos=d.qpos.at[self._arm_qpos].set(q_cmd))
+            R, p, _ = self._chains.fk(q_cmd)
         else:
             d = jax.lax.fori_loop(0, cfg.n_substeps, lambda _, dd: mjx.step(m, dd), d)
             if self.has_thread:
                 hinge = d.qpos[self.ids.cap_hinge_qpos]
                 engaged = d.eq_active[self.ids.thread_eq] & (hinge < cfg.release_angle_rad)
                 d = d.replace(eq_active=d.eq_active.at[self.ids.thread_eq].set(engaged))
-
-        R, p = self._poses(d)
+            R, p = self._poses(d)
         theta = info["theta"] + T.yaw_increment(info["R"], R, xp=jnp)
         rel = T.relative_angle(theta[0], theta[1])
         reward = T.reward(rel, xp=jnp)

@@ -132,12 +132,13 @@ def test_reset_kinematics_match_mjx(thread_env):
     assert 1e-4 < moved < 0.2
 
 
-def test_arm_jacobian_matches_mjx_jac(thread_env):
-    """The IK's Jacobian from the kinematics' joint axes and anchors is `mjx.jac`'s (which
-    takes its columns from `com_pos`) at the grasp sites, over random arm configurations."""
+@pytest.mark.parametrize("fixture", ["kin_env", "thread_env"])
+def test_arm_chains_match_mjx_kinematics_and_jac(fixture, request):
+    """The IK's arm-chain FK (`mjx_env.chain`) gives MJX's grasp-site poses (`mjx.kinematics`)
+    and `mjx.jac`'s columns of the arm dofs, over random arm configurations of both scenes."""
     from mujoco import mjx
 
-    env = thread_env.env
+    env = request.getfixturevalue(fixture).env
     m = env.mjx_model
     bodies = (env.ids.left.grasp_body, env.ids.right.grasp_body)
 
@@ -145,17 +146,31 @@ def test_arm_jacobian_matches_mjx_jac(thread_env):
     def both(q):
         d = env._data0.replace(qpos=env._qpos0.at[env._arm_qpos].set(q))
         d = mjx.com_pos(m, mjx.kinematics(m, d))
-        _, p = env._poses(d)
-        ours = jnp.stack([env._arm_jacobian(d, p[k], k) for k in range(2)])
-        ref = []
+        R, p = env._poses(d)
+        jac = []
         for k in range(2):
             jacp, jacr = mjx.jac(m, d, p[k], bodies[k])
-            ref.append(jnp.concatenate([jacp.T, jacr.T])[:, env._arm_dof[k]])
-        return ours, jnp.stack(ref)
+            jac.append(jnp.concatenate([jacp.T, jacr.T])[:, env._arm_dof[k]])
+        return (R, p, jnp.stack(jac)), env._chains.fk(q)
 
     rng = np.random.default_rng(0)
     low, high = np.asarray(env._q_low), np.asarray(env._q_high)
     for _ in range(5):
-        ours, ref = both(jnp.asarray(rng.uniform(low, high), jnp.float32))
-        assert np.abs(np.asarray(ref)).max() > 0.1
-        np.testing.assert_allclose(ours, ref, atol=2e-5)
+        ref, ours = both(jnp.asarray(rng.uniform(low, high), jnp.float32))
+        assert np.abs(np.asarray(ref[2])).max() > 0.1
+        for name, a, b in zip(("rotation", "position", "jacobian"), ours, ref):
+            np.testing.assert_allclose(a, b, atol=2e-6, err_msg=name)
+
+
+def test_arm_chains_refuse_a_moving_base():
+    """A chain whose base body has a joint of its own is refused, naming the body."""
+    import mujoco
+
+    from mjx_env.chain import ArmChains
+
+    model = mujoco.MjModel.from_xml_string("""<mujoco><worldbody>
+      <body name="cart"><joint name="slide" type="slide"/><geom size=".1"/>
+        <body name="link"><joint name="hinge"/><geom size=".1"/><site name="tip"/></body>
+      </body></worldbody></mujoco>""")
+    with pytest.raises(ValueError, match="'cart'"):
+        ArmChains.from_model(model, [[1], [1]], [0, 0])
