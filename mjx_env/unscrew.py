@@ -190,6 +190,24 @@ class UnscrewEnv(Env):
         # Singularity from the last iteration's Jacobians only (as the CPU twin): one SVD per arm.
         return q, T.min_singular_value(jac[-1], xp=jnp) < cfg.singular_threshold
 
+    def _substeps(self, m: mjx.Model, d: mjx.Data) -> mjx.Data:
+        """`n_substeps` of `mjx.step` with the sensors off: the task reads one sensor, the right
+        wrist's force (with the thread), after the last substep only. That reading is computed
+        once, from the last substep's forward pass with the velocity it started from, which is
+        what `mj_step` writes (it reads sensors before integrating; equal within 1e-5, tested).
+        Without the thread `sensordata` is not kept up to date. On this CPU: 12 % of the
+        physics time."""
+        quiet = m.replace(opt=m.opt.replace(disableflags=m.opt.disableflags | mjx.DisableBit.SENSOR))
+
+        def substep(_, carry):
+            dd, _ = carry
+            return mjx.step(quiet, dd), dd.qvel
+
+        d, qvel = jax.lax.fori_loop(0, self.cfg.n_substeps, substep, (d, d.qvel))
+        if not self.has_thread:
+            return d
+        return d.replace(sensordata=mjx.sensor_acc(m, d.replace(qvel=qvel)).sensordata)
+
     def step(self, state: State, action: jax.Array) -> State:
         cfg, info = self.cfg, state.info
         params = randomize.WorldParams(info["pitch"], info["friction"])
@@ -218,7 +236,7 @@ class UnscrewEnv(Env):
             d = d.replace(qpos=d.qpos.at[self._arm_qpos].set(q_cmd))
             R, p, _ = self._chains.fk(q_cmd)
         else:
-            d = jax.lax.fori_loop(0, cfg.n_substeps, lambda _, dd: mjx.step(m, dd), d)
+            d = self._substeps(m, d)
             if self.has_thread:
                 hinge = d.qpos[self.ids.cap_hinge_qpos]
                 engaged = d.eq_active[self.ids.thread_eq] & (hinge < cfg.release_angle_rad)

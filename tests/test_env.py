@@ -162,6 +162,30 @@ def test_arm_chains_match_mjx_kinematics_and_jac(fixture, request):
             np.testing.assert_allclose(a, b, atol=2e-6, err_msg=name)
 
 
+def test_substeps_read_the_sensor_as_mj_step(thread_env):
+    """The substeps run without sensors and compute the wrist F/T once at the end: the same
+    state and `sensordata` as `n_substeps` plain `mjx.step` calls, after a few control steps
+    of random actions with the thread loaded."""
+    from mujoco import mjx
+
+    env = thread_env.env
+    s = thread_env.step(thread_env.reset(KEYS), jnp.ones((BATCH, 2)))
+    for a in jax.random.uniform(jax.random.PRNGKey(2), (3, BATCH, 2), minval=-1, maxval=1):
+        s = thread_env.step(s, a)
+    d, params = s.pipeline_state, randomize.WorldParams(s.info["pitch"], s.info["friction"])
+
+    def both(d, params):
+        m = env.world_model(params)
+        ref = jax.lax.fori_loop(0, env.cfg.n_substeps, lambda _, dd: mjx.step(m, dd), d)
+        return env._substeps(m, d), ref
+
+    ours, ref = jax.jit(jax.vmap(both))(d, params)
+    assert np.abs(np.asarray(ref.sensordata)).max() > 1.0  # the wrists carry load
+    for field in ("qpos", "qvel", "sensordata", "site_xpos"):
+        np.testing.assert_allclose(getattr(ours, field), getattr(ref, field), atol=1e-5, rtol=1e-5,
+                                   err_msg=field)
+
+
 def test_arm_chains_refuse_a_moving_base():
     """A chain whose base body has a joint of its own is refused, naming the body."""
     import mujoco
