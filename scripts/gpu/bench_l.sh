@@ -1,9 +1,9 @@
 # GPU call L (session 6, one H100, about 8 minutes): the studies after session 5's compile
 # cuts (reset without kinematics) and session 6's (IK on the arm chains' FK, the wrist sensor
-# once per control step): the DR study (configs/paper.yaml) and the kinematic `unscrew` study (configs/paper_kinematic.yaml), each
-# cold with the persistent cache filling and then warm (a rerun); where the kinematic cold
-# start and the DR one go (scripts/gpu/profile_init.py: trace apart from XLA's compile); the DR
-# study cold with autotuning off.
+# once per control step): the DR study (configs/paper.yaml) and the kinematic `unscrew` study
+# (configs/paper_kinematic.yaml), each cold with the persistent cache filling and then warm (a
+# rerun); where the kinematic and the DR start-up go (scripts/gpu/profile_init.py: trace apart
+# from XLA's compile); the DR study cold with autotuning off.
 source scripts/gpu/setup.sh || exit 1
 export BOTTLEFARM_JAX_CACHE=$PWD/.cache/jax_gpu
 rm -rf "$BOTTLEFARM_JAX_CACHE"
