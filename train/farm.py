@@ -50,6 +50,13 @@ from train.sweep import RUN_RANGE_KEYS, SweepConfig, run_dr_ranges, task_overrid
 
 MESH_AXIS = "runs"
 
+HOST_COMPILER_OPTIONS = {"xla_backend_optimization_level": 1}
+"""XLA options of the programs compiled for a CPU: the init (always on the host CPU) and, on a
+machine without an accelerator, the chunk. LLVM at -O1 instead of XLA's -O3: on the 2-core CPU
+the init program of `paper_kinematic.yaml` compiles in 3.2 s instead of 6.6 s and runs as fast
+(0.36 s); `quick.yaml`'s chunk compiles in 8.7 s instead of 10.1 s and trains in 8.2 s instead
+of 7.7 s (29.5 -> 23.0 s cold in all, since both compiles share the two cores)."""
+
 
 @dataclasses.dataclass(frozen=True)
 class Farm:
@@ -71,6 +78,8 @@ class Farm:
     compiled: dict = dataclasses.field(default_factory=dict)
     """Compiled chunk executables by n_updates, or futures of them while `start_compile`'s
     worker builds them (shared by the cached copies of this farm)."""
+    compiled_init: dict = dataclasses.field(default_factory=dict)
+    """The compiled init program, once `init_state` has built it (shared likewise)."""
 
     def slot_runs(self) -> np.ndarray:
         """The run each slot trains [S]: 0..n_runs-1, then copies of the last run."""
@@ -111,7 +120,10 @@ class Farm:
         which is busy with the chunk (`start_compile`), and the initial values do not depend
         on the accelerator. (Checked on 2 host devices: env constants made on one, the init run
         on the other.)"""
-        state = self.init_fn(*jax.device_put(self.run_inputs(), host_device()))
+        inputs = jax.device_put(self.run_inputs(), host_device())
+        if "init" not in self.compiled_init:
+            self.compiled_init["init"] = self.init_fn.lower(*inputs).compile(HOST_COMPILER_OPTIONS)
+        state = self.compiled_init["init"](*inputs)
         return self.shard(to_host(state)), self.shard(np.zeros((self.n_slots,), bool))
 
     def host_state(self, state: ppo.TrainState) -> ppo.TrainState:
@@ -152,8 +164,14 @@ class Farm:
         shapes = pool.submit(self.input_shapes)  # one worker: done before the compiles start
         for n in todo:
             self.compiled[n] = pool.submit(
-                lambda n=n: self.chunk_fn.lower(*shapes.result(), n).compile())
+                lambda n=n: self.chunk_fn.lower(*shapes.result(), n).compile(self.chunk_options()))
         pool.shutdown(wait=False)
+
+    def chunk_options(self) -> dict | None:
+        """XLA options of the chunk: `HOST_COMPILER_OPTIONS` where its devices are CPUs, else
+        XLA's defaults."""
+        cpu = self.sharding.mesh.devices.flat[0].platform == "cpu"
+        return HOST_COMPILER_OPTIONS if cpu else None
 
     def compile_chunk(self, state: ppo.TrainState, failed: jax.Array, n_updates: int) -> float:
         """Compile the chunk of `n_updates` for these inputs (once per farm), or wait for
@@ -163,7 +181,8 @@ class Farm:
         if isinstance(pending, cf.Future):
             self.compiled[n_updates] = pending.result()
         elif pending is None:
-            self.compiled[n_updates] = self.chunk_fn.lower(state, failed, n_updates).compile()
+            self.compiled[n_updates] = self.chunk_fn.lower(state, failed, n_updates).compile(
+                self.chunk_options())
         return time.perf_counter() - t0
 
     def chunk(self, state: ppo.TrainState, failed: jax.Array, n_updates: int):
