@@ -18,11 +18,14 @@ import matplotlib.pyplot as plt  # noqa: E402
 BENCH = pathlib.Path("results/bench")
 PANELS = [  # title, target s, [(label, farm JSON)], JSON with the SB3 baseline
     ("DR study, unscrew_thread (configs/paper.yaml)", 90.0,
-     [("farm, H100, cold", "farm_h100_s5_cold.json"),
-      ("farm, H100, compile cache warm", "farm_h100_s5_warm.json")], "farm.json"),
-    ("no-DR study, unscrew (paper_no_dr / paper_kinematic)", 30.0,
-     [("farm, H100, dynamics, cold", "farm_h100_s5_no_dr.json"),
-      ("farm, H200, kinematic, cold", "farm_h200_s5_kinematic.json")], "farm_h100_s5_no_dr.json"),
+     [("farm, H100, session 6, cold", "farm_h100_s6_cold.json"),
+      ("farm, H100, session 6, cold, LLVM -O1", "farm_h100_s6_cold_o1.json"),
+      ("farm, H100, session 6, compile cache warm", "farm_h100_s6_warm.json"),
+      ("farm, H100, session 5, cold", "farm_h100_s5_cold.json")], "farm.json"),
+    ("no-DR study, unscrew (paper_kinematic / paper_no_dr)", 30.0,
+     [("farm, H100, session 6, kinematic, cold", "farm_h100_s6_kinematic.json"),
+      ("farm, H200, session 5, kinematic, cold", "farm_h200_s5_kinematic.json"),
+      ("farm, H100, session 5, dynamics, cold", "farm_h100_s5_no_dr.json")], "farm_h200_s5_kinematic.json"),
 ]
 
 

@@ -4,6 +4,8 @@
 # (configs/paper_kinematic.yaml), each cold with the persistent cache filling and then warm (a
 # rerun); where the kinematic and the DR start-up go (scripts/gpu/profile_init.py: trace apart
 # from XLA's compile); both cold with LLVM at -O1; the DR study cold with autotuning off.
+# Ran in session 6 on an H100 up to farm_warm (406 s: the session's device time ran out before
+# the autotuning row); results/bench/farm_h100_s6_*.json, profile_init_h100_s6.json.
 source scripts/gpu/setup.sh || exit 1
 # Most wanted first (device time is short): both studies cold, the start-up splits, then warm.
 export BOTTLEFARM_JAX_CACHE=$PWD/.cache/jax_gpu
