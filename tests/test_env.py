@@ -186,6 +186,22 @@ def test_substeps_read_the_sensor_as_mj_step(thread_env):
                                    err_msg=field)
 
 
+def test_kinematic_step_state_brings_poses_up_to_date(kin_env):
+    """A kinematic step reads its poses from the arm chains and leaves the Data's derived
+    fields alone; `mjx.kinematics` on its Data gives the same grasp poses as the step's."""
+    from mujoco import mjx
+
+    env = kin_env.env
+    s = kin_env.reset(KEYS)
+    for a in jax.random.uniform(jax.random.PRNGKey(4), (3, BATCH, 2), minval=-1, maxval=1):
+        s = kin_env.step(s, a)
+    d = jax.jit(jax.vmap(lambda d: mjx.kinematics(env.mjx_model, d)))(s.pipeline_state)
+    R, p = jax.vmap(env._poses)(d)
+    assert np.abs(np.asarray(p) - np.asarray(s.pipeline_state.site_xpos[:, list(env._grasp_site)])).max() > 1e-3
+    np.testing.assert_allclose(R, s.info["R"], atol=2e-6)
+    np.testing.assert_allclose(p, s.info["p"], atol=2e-6)
+
+
 def test_arm_chains_refuse_a_moving_base():
     """A chain whose base body has a joint of its own is refused, naming the body."""
     import mujoco
