@@ -13,6 +13,10 @@
 #               copied from the venv's cmeel.prefix/share (the MJX scenes load no meshes)
 python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade \
   --target "$PWD/.site" .whl_gpu/*.whl || return 1
+# Bytecode now, as a plain `pip install` does: with `--no-compile` alone the first process of a
+# call compiles it on import, most likely why session 6's first process built its env in 9.1 s
+# and the next ones in 4.8-5.2 s.
+python3 -m compileall -q -j 0 "$PWD/.site" assets bottlefarm deploy evaluation mjx_env train >/dev/null
 export PYTHONPATH="$PWD/.site:$PWD" BOTTLEFARM_ROBOT_DATA="$PWD/.robotdata" PYTHONUNBUFFERED=1
 export MUJOCO_GL="${MUJOCO_GL:-glfw}"  # no EGL loaders there; the MJX work renders nothing
 export OUT="${OUT:-$PWD/results/gpu}"
