@@ -44,7 +44,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from train import ppo
+from train import ppo, rollout
 from train.config import PPOHParams
 from train.sweep import RUN_RANGE_KEYS, SweepConfig, run_dr_ranges, task_overrides
 
@@ -252,7 +252,7 @@ def build_farm(cfg: SweepConfig, env: Any = None,
 
         env = mjx_env.make(cfg.env, **task_overrides(cfg))
     sharding = make_sharding(devices)
-    train = ppo.make_train(cfg.ppo, env)
+    train = ppo.make_train(cfg.ppo, env, step_envs=rollout.flat_runs_step(env))
     donate = (0,) if devices[0].platform != "cpu" else ()  # CPU buffers cannot be donated
     farm = Farm(
         cfg=cfg, env=env, sharding=sharding, n_slots=n_slots,

@@ -137,8 +137,9 @@ def learn(
     return params, opt_state, metrics
 
 
-def make_train(cfg: PPOConfig, env: Env) -> PPOTrain:
-    """Build the pure per-run `init` and `update_chunk` for `env` (see module docstring)."""
+def make_train(cfg: PPOConfig, env: Env, step_envs: Any = None) -> PPOTrain:
+    """Build the pure per-run `init` and `update_chunk` for `env` (see module docstring);
+    `step_envs` as `rollout.collect_rollout`'s (the farm gives `rollout.flat_runs_step`)."""
     optimizer = make_optimizer(cfg)
 
     def init(key: jax.Array, hparams: PPOHParams | None = None,
@@ -175,7 +176,7 @@ def make_train(cfg: PPOConfig, env: Env) -> PPOTrain:
             env, state.params, state.env_state, state.episode_stats, k_rollout,
             n_steps=cfg.n_steps, gamma=hp.gamma,
             action_low=cfg.action_low, action_high=cfg.action_high,
-            env_params=state.env_params,
+            env_params=state.env_params, step_envs=step_envs,
         )
         advantages, returns = losses.compute_gae(
             traj.rewards, traj.values, traj.dones, last_values, hp.gamma, hp.gae_lambda

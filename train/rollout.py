@@ -111,6 +111,42 @@ def window_means(stats: EpisodeStats, has_success: bool) -> dict[str, jax.Array]
     }
 
 
+def flat_runs_step(env: Any) -> Any:
+    """`jax.vmap(env.step)` for a program that vmaps runs around the rollout (the farm): under
+    that outer vmap it steps the runs' envs [R, E] as one flat batch [R * E], so the env's
+    program is traced once at that size instead of being batched a second time from the
+    per-run trace (on the 2-core CPU, the DR chunk: trace 13.1 -> 8.3 s, compile 36.0 -> 34.4 s).
+
+    Its unbatched meaning is the identity (`env.step` returns the state's structure and
+    shapes), so that the per-run trace costs nothing; only its batched rule steps, and
+    running it outside a vmap raises."""
+
+    def unbatched(state, action):
+        def refuse():
+            raise RuntimeError("rollout.flat_runs_step ran outside the farm's runs vmap; "
+                               "use jax.vmap(env.step) there")
+
+        jax.debug.callback(refuse)
+        return state
+
+    step = jax.custom_batching.custom_vmap(unbatched)
+    batched = jax.vmap(env.step)
+
+    @step.def_vmap
+    def _flat(axis_size, in_batched, state, action):
+        def merge(x, b):
+            x = x if b else jnp.broadcast_to(x, (axis_size,) + x.shape)
+            return x.reshape((axis_size * x.shape[1],) + x.shape[2:])
+
+        state, action = jax.tree_util.tree_map(merge, (state, action), tuple(in_batched))
+        out = batched(state, action)
+        out = jax.tree_util.tree_map(
+            lambda x: x.reshape((axis_size, x.shape[0] // axis_size) + x.shape[1:]), out)
+        return out, jax.tree_util.tree_map(lambda _: True, out)
+
+    return step
+
+
 def reset_envs(env: Any, keys: jax.Array, env_params: Any = None) -> Any:
     """`env.reset` vmapped over keys [E, 2]; `env_params` (None or one run's pytree, shared by
     the E envs) is passed as reset's second argument unless None."""
@@ -146,13 +182,17 @@ def collect_rollout(
     action_low: float,
     action_high: float,
     env_params: Any = None,
+    step_envs: Any = None,
 ) -> tuple[Any, EpisodeStats, Transition, jax.Array]:
     """Run `n_steps` steps of all envs (batched `env_state`, [E, ...]) with the Gaussian policy.
 
     Per step, as SB3: sample a ~ N(mu(s), std); step the env with clip(a, low, high); where the
     episode was truncated add gamma * V(terminal obs) to the reward; where done, continue from a
-    fresh `env.reset` (given `env_params` unless None, see module docstring). Returns (env_state, stats, transitions [T, E], V(last obs) [E]).
+    fresh `env.reset` (given `env_params` unless None, see module docstring). `step_envs` steps
+    the batch (default `jax.vmap(env.step)`; the farm's `flat_runs_step`). Returns (env_state,
+    stats, transitions [T, E], V(last obs) [E]).
     """
+    step_envs = jax.vmap(env.step) if step_envs is None else step_envs
     n_envs = env_state.done.shape[0]
     has_truncation = "truncation" in env_state.info
     has_success = "success" in env_state.info
@@ -162,7 +202,7 @@ def collect_rollout(
         k_action, k_reset = jax.random.split(step_key)
         obs = env_state.obs
         actions, values, log_prob = networks.sample_actions(params, obs, k_action)
-        next_state = jax.vmap(env.step)(env_state, jnp.clip(actions, action_low, action_high))
+        next_state = step_envs(env_state, jnp.clip(actions, action_low, action_high))
         done = next_state.done.astype(jnp.float32)
         reward = next_state.reward.astype(jnp.float32)
         if has_truncation:
