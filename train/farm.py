@@ -163,8 +163,7 @@ class Farm:
         pool = cf.ThreadPoolExecutor(max_workers=1, thread_name_prefix="farm-compile")
         shapes = pool.submit(self.input_shapes)  # one worker: done before the compiles start
         for n in todo:
-            self.compiled[n] = pool.submit(
-                lambda n=n: self.chunk_fn.lower(*shapes.result(), n).compile(self.chunk_options()))
+            self.compiled[n] = pool.submit(lambda n=n: self._compile(*shapes.result(), n))
         pool.shutdown(wait=False)
 
     def chunk_options(self) -> dict | None:
@@ -172,6 +171,10 @@ class Farm:
         XLA's defaults."""
         cpu = self.sharding.mesh.devices.flat[0].platform == "cpu"
         return HOST_COMPILER_OPTIONS if cpu else None
+
+    def _compile(self, state: Any, failed: Any, n_updates: int) -> Any:
+        """The chunk of `n_updates` compiled for inputs of these shapes, with `chunk_options`."""
+        return self.chunk_fn.lower(state, failed, n_updates).compile(self.chunk_options())
 
     def compile_chunk(self, state: ppo.TrainState, failed: jax.Array, n_updates: int) -> float:
         """Compile the chunk of `n_updates` for these inputs (once per farm), or wait for
@@ -181,8 +184,7 @@ class Farm:
         if isinstance(pending, cf.Future):
             self.compiled[n_updates] = pending.result()
         elif pending is None:
-            self.compiled[n_updates] = self.chunk_fn.lower(state, failed, n_updates).compile(
-                self.chunk_options())
+            self.compiled[n_updates] = self._compile(state, failed, n_updates)
         return time.perf_counter() - t0
 
     def chunk(self, state: ppo.TrainState, failed: jax.Array, n_updates: int):
