@@ -4,9 +4,10 @@ Each `step` is Fig. 8: Eq. 2 targets from the current FK poses, the policy's ang
 increments and (with the thread) the right wrist's force; damped-least-squares IK on the arm
 chains' FK and Jacobians (`chain`; joint limits, near-singular targets refused); `n_substeps`
 physics steps (or, in kinematic mode, the IK result applied and the chains' FK read); then the
-Eq. 3 observation and Eq. 5 reward. Everything that varies per world (pitch, friction, noise keys) travels in the state,
-so thousands of worlds `vmap`; `reset(rng, dr)` takes the DR ranges as data too
-(`randomize.DRRanges`, from `dr_params`), so vmapped runs may randomize over different ranges.
+Eq. 3 observation and Eq. 5 reward. Everything that varies per world (pitch, friction, noise
+keys) travels in the state, so thousands of worlds `vmap`; `reset(rng, dr)` takes the DR
+ranges as data too (`randomize.DRRanges`, from `dr_params`), so vmapped runs may randomize over
+different ranges.
 """
 
 from __future__ import annotations
