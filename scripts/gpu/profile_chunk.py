@@ -4,7 +4,10 @@ compiled on its own for the farm's shapes and timed, then run and timed (median 
 the env step of all runs' envs as one flat batch [S * E] (what `rollout.flat_runs_step`
 steps), one update's rollout of every run (`n_steps` env steps, policy, auto-reset), one
 update's learning of every run (`n_epochs` x minibatches of Adam steps on a rollout's data) and
-the whole chunk. Compile times are XLA's alone (lowering timed apart)."""
+the whole chunk; then the rollout and the learning compiled at once in two threads (what a
+chunk split in two programs would wait for). Compile times are XLA's alone (lowering timed
+apart)."""
+import concurrent.futures as cf
 import functools
 import json
 import sys
@@ -21,13 +24,14 @@ from train import farm as F
 from train import losses, ppo, rollout
 from train.sweep import load_sweep
 
-cfg = load_sweep(sys.argv[1], ["out=/tmp/profile_chunk"])
+cfg = load_sweep(sys.argv[1], ["out=/tmp/profile_chunk", *sys.argv[3:]])
 farm = F.build_farm(cfg)
 state, failed = farm.init_state()
 jax.block_until_ready(state)
 S, E, T = farm.n_slots, cfg.ppo.n_envs, cfg.ppo.n_steps
 print(f"{cfg.env}: {S} runs x {E} envs, {T} steps per update", flush=True)
 rows = {}
+lowered_pieces = {}
 
 
 def piece(name, fn, *args, repeat=5):
@@ -43,6 +47,7 @@ def piece(name, fn, *args, repeat=5):
         jax.block_until_ready(compiled(*args))
         runs.append(time.perf_counter() - t)
     rows[name] = {"trace_lower_s": t1 - t0, "compile_s": t2 - t1, "run_s": float(np.median(runs))}
+    lowered_pieces[name] = (fn, args)
     print(f"{name:10s} trace+lower {t1 - t0:6.2f} s  compile {t2 - t1:6.2f} s  "
           f"run {rows[name]['run_s'] * 1e3:8.2f} ms", flush=True)
 
@@ -85,6 +90,16 @@ jax.block_until_ready(out)
 t3 = time.perf_counter()
 rows[f"chunk_{n_updates}"] = {"trace_lower_s": t1 - t0, "compile_s": t2 - t1, "run_s": t3 - t2}
 print(f"chunk({n_updates}) trace+lower {t1 - t0:6.2f} s  compile {t2 - t1:6.2f} s  run {t3 - t2:6.2f} s")
+# Lowered afresh, jax's in-memory caches cleared (it would not compile the same program
+# again), then both compiles at once.
+jax.clear_caches()
+again = [jax.jit(fn).lower(*args) for fn, args in
+         (lowered_pieces["rollout"], lowered_pieces["learn"])]
+t0 = time.perf_counter()
+with cf.ThreadPoolExecutor(2) as pool:
+    list(pool.map(lambda lowered: lowered.compile(farm.chunk_options()), again))
+rows["rollout_and_learn_in_parallel"] = {"compile_s": time.perf_counter() - t0}
+print(f"rollout || learn compile {time.perf_counter() - t0:6.2f} s", flush=True)
 device = jax.devices()[0]
 result = {"config": sys.argv[1], "device": getattr(device, "device_kind", device.platform),
           "jax": jax.__version__, "runs": S, "envs": E, "n_steps": T, "pieces": rows}
