@@ -27,7 +27,7 @@ def tree_equal(a, b) -> bool:
 def farm():
     """Jitted vmapped init and update_chunk for 5 runs, and one training of N_CHUNKS chunks."""
     cfg = PPOConfig(n_envs=8, n_steps=64)
-    init, update_chunk = make_train(cfg, ReachEnv())
+    init, update_chunk, *_ = make_train(cfg, ReachEnv())
     init_runs = jax.jit(jax.vmap(init))
     chunk = jax.jit(jax.vmap(update_chunk, in_axes=(0, None)), static_argnums=1)
     keys = jax.random.split(jax.random.PRNGKey(0), len(LEARNING_RATES))
@@ -89,7 +89,7 @@ def test_two_chunks_of_three_equal_one_chunk_of_six(farm):
 def test_sb3_sized_update_runs(n_envs, n_steps):
     """SB3's 2048-sample update, from one env (SB3 default) and from 16 envs (our default)."""
     cfg = PPOConfig(n_envs=n_envs, n_steps=n_steps)
-    init, update_chunk = make_train(cfg, ReachEnv())
+    init, update_chunk, *_ = make_train(cfg, ReachEnv())
     state = jax.jit(init)(jax.random.PRNGKey(0))
     state, metrics = jax.jit(update_chunk, static_argnums=1)(state, 1)
     assert int(state.env_steps) == 2048 and int(state.n_updates) == 1

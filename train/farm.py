@@ -1,13 +1,17 @@
 """The PPO farm: every run of a sweep in one jitted program, the runs axis sharded over devices.
 
-    farm = build_farm(sweep_cfg)                 # env, jitted init and chunk (cached per shape)
+    farm = build_farm(sweep_cfg)                 # env, jitted programs (cached per shape)
     state, failed = farm.init_state()            # TrainState with leading axis [n_slots]
     state, failed, metrics = farm.chunk(state, failed, 7)   # metrics[k]: [n_slots, 7]
 
-`chunk` is `jax.vmap(update_chunk, in_axes=(0, None))` of `train.ppo.make_train` (static
-number of updates) plus a divergence guard: a run whose params or loss turn non-finite is
-flagged in `failed` [n_slots] and its state frozen at its last finite value by a `jnp.where`
-mask, so the other runs keep training in the same program.
+An update of every run is two compiled programs, the halves of `train.ppo.make_train`'s
+update vmapped over the runs: `collect` (rollout and GAE) and `learn` (the epochs of minibatch
+Adam steps) plus a divergence guard: a run whose params or loss turn non-finite is flagged in
+`failed` [n_slots] and its params and Adam moments frozen at their last finite values by a
+`jnp.where` mask, so the other runs keep training in the same program. `chunk` calls the two
+`n` times. Two programs rather than one scan over the chunk's updates: XLA compiles the halves
+in less time than the whole (on the 2-core CPU, `paper.yaml`'s 31.3 s chunk against 24.6 +
+1.8 s for its halves), here at once in two threads, and one compile serves every chunk length.
 
 Runs differ in seed (run i starts from `fold_in(PRNGKey(seed), i)`, so run i is the same
 whatever `n_runs` or the device count), in the traced hyperparameters of `PPOHParams`
@@ -73,11 +77,16 @@ class Farm:
     init_fn: Callable
     """Jitted (keys [S, 2], hparams [S], env_params [S] or None) -> TrainState [S], on one
     device (then sharded)."""
-    chunk_fn: Callable
-    """Jitted (state [S], failed [S] bool, n_updates static) -> (state, failed, metrics [S, n])."""
+    collect_fn: Callable
+    """Jitted state [S] -> (state, rollout [S], metrics [S]): every run's rollout and GAE."""
+    learn_fn: Callable
+    """Jitted (state [S], rollout [S], failed [S] bool) -> (state, failed, metrics [S]): every
+    run's learning on its rollout, with the divergence guard."""
+    stack_fn: Callable
+    """Jitted list of per-update metrics dicts -> one dict of [S, n] arrays."""
     compiled: dict = dataclasses.field(default_factory=dict)
-    """Compiled chunk executables by n_updates, or futures of them while `start_compile`'s
-    worker builds them (shared by the cached copies of this farm)."""
+    """The compiled `collect` and `learn` executables by name, or futures of them while
+    `start_compile`'s workers build them (shared by the cached copies of this farm)."""
     compiled_init: dict = dataclasses.field(default_factory=dict)
     """The compiled init program, once `init_state` has built it (shared likewise)."""
 
@@ -152,45 +161,68 @@ class Farm:
         return (jax.tree_util.tree_map(spec, self.state_shapes()),
                 spec(jax.ShapeDtypeStruct((self.n_slots,), jnp.bool_)))
 
-    def start_compile(self, sizes: Sequence[int]) -> None:
-        """Compile the chunks of `sizes` updates in a worker thread from the state's shapes, so
-        the compile (and the init trace behind those shapes) overlaps `init_state` (XLA
-        compiles without the GIL); `chunk` and `compile_chunk` wait for them. Sizes already
-        compiled or started are skipped."""
-        todo = sorted(set(int(n) for n in sizes) - set(self.compiled))
-        if not todo:
+    def start_compile(self, sizes: Sequence[int] = ()) -> None:
+        """Compile `collect` and `learn` in worker threads from the state's shapes, so the
+        compiles (and the traces behind them) overlap `init_state` (XLA compiles without the
+        GIL), the two compiles overlapping each other; `chunk` and `compile_chunk` wait for
+        them. Nothing happens if they are compiled or started already. `sizes` (chunk lengths)
+        is accepted for callers that name them: one compile serves every length."""
+        del sizes
+        if self.compiled:
             return
-        pool = cf.ThreadPoolExecutor(max_workers=1, thread_name_prefix="farm-compile")
-        shapes = pool.submit(self.input_shapes)  # one worker: done before the compiles start
-        for n in todo:
-            self.compiled[n] = pool.submit(lambda n=n: self._compile(*shapes.result(), n))
+        options = self.chunk_options()
+        pool = cf.ThreadPoolExecutor(max_workers=2, thread_name_prefix="farm-compile")
+        collect = pool.submit(self.lower_collect)
+        self.compiled["collect"] = pool.submit(lambda: collect.result().compile(options))
+        # Queued behind the collect trace on the first worker (Python traces hold the GIL).
+        learn = pool.submit(lambda: self.lower_learn(collect.result()))
+        self.compiled["learn"] = pool.submit(lambda: learn.result().compile(options))
         pool.shutdown(wait=False)
 
     def chunk_options(self) -> dict | None:
-        """XLA options of the chunk: `HOST_COMPILER_OPTIONS` where its devices are CPUs, else
-        XLA's defaults."""
+        """XLA options of `collect` and `learn`: `HOST_COMPILER_OPTIONS` where their devices
+        are CPUs, else XLA's defaults."""
         cpu = self.sharding.mesh.devices.flat[0].platform == "cpu"
         return HOST_COMPILER_OPTIONS if cpu else None
 
-    def _compile(self, state: Any, failed: Any, n_updates: int) -> Any:
-        """The chunk of `n_updates` compiled for inputs of these shapes, with `chunk_options`."""
-        return self.chunk_fn.lower(state, failed, n_updates).compile(self.chunk_options())
+    def lower_collect(self) -> Any:
+        """`collect` lowered for the state's shapes ('runs' sharded)."""
+        return self.collect_fn.lower(self.input_shapes()[0])
 
-    def compile_chunk(self, state: ppo.TrainState, failed: jax.Array, n_updates: int) -> float:
-        """Compile the chunk of `n_updates` for these inputs (once per farm), or wait for
-        `start_compile`'s; the seconds this call took."""
+    def lower_learn(self, collect: Any) -> Any:
+        """`learn` lowered for what the lowered `collect` returns (its shapes, 'runs' sharded)."""
+        state, batch, _ = jax.tree_util.tree_map(
+            lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=self.sharding),
+            collect.out_info)
+        return self.learn_fn.lower(state, batch, self.input_shapes()[1])
+
+    def compile_chunk(self, state: ppo.TrainState | None = None, failed: jax.Array | None = None,
+                      n_updates: int | None = None) -> float:
+        """Compile `collect` and `learn` (once per farm), or wait for `start_compile`'s; the
+        seconds this call took. The arguments are accepted for callers that have them: the
+        programs are compiled from the farm's own shapes, for every chunk length."""
+        del state, failed, n_updates
         t0 = time.perf_counter()
-        pending = self.compiled.get(n_updates)
-        if isinstance(pending, cf.Future):
-            self.compiled[n_updates] = pending.result()
-        elif pending is None:
-            self.compiled[n_updates] = self._compile(state, failed, n_updates)
+        if not self.compiled:
+            options = self.chunk_options()
+            collect = self.lower_collect()
+            self.compiled["collect"] = collect.compile(options)
+            self.compiled["learn"] = self.lower_learn(collect).compile(options)
+        for name, pending in list(self.compiled.items()):
+            if isinstance(pending, cf.Future):
+                self.compiled[name] = pending.result()
         return time.perf_counter() - t0
 
     def chunk(self, state: ppo.TrainState, failed: jax.Array, n_updates: int):
         """`n_updates` PPO updates of every run (see module docstring)."""
-        self.compile_chunk(state, failed, n_updates)
-        return self.compiled[n_updates](state, failed)
+        self.compile_chunk()
+        collect, learn = self.compiled["collect"], self.compiled["learn"]
+        metrics = []
+        for _ in range(n_updates):
+            state, batch, rollout_metrics = collect(state)
+            state, failed, learn_metrics = learn(state, batch, failed)
+            metrics.append({**rollout_metrics, **learn_metrics})
+        return state, failed, self.stack_fn(metrics)
 
 
 def host_device() -> jax.Device:
@@ -215,13 +247,13 @@ def all_finite(tree: Any) -> jax.Array:
     return jnp.stack(flags).all(axis=0)
 
 
-def make_chunk(update_chunk: Callable) -> Callable:
-    """The vmapped chunk with the divergence guard: (state, failed, n) -> (state, failed, m)."""
+def make_learn(learn_update: Callable) -> Callable:
+    """`learn_update` vmapped over the runs, with the divergence guard:
+    (state, rollout, failed) -> (state, failed, metrics)."""
 
-    def chunk(state, failed, n_updates):
-        new_state, metrics = jax.vmap(update_chunk, in_axes=(0, None))(state, n_updates)
-        loss_ok = jnp.all(jnp.isfinite(metrics["train/loss"]), axis=1)
-        failed = failed | ~(loss_ok & all_finite(new_state.params))
+    def learn(state, batch, failed):
+        new_state, metrics = jax.vmap(learn_update)(state, batch)
+        failed = failed | ~(jnp.isfinite(metrics["train/loss"]) & all_finite(new_state.params))
 
         def keep(new, old):
             mask = failed.reshape(failed.shape + (1,) * (new.ndim - 1))
@@ -229,7 +261,12 @@ def make_chunk(update_chunk: Callable) -> Callable:
 
         return jax.tree_util.tree_map(keep, new_state, state), failed, metrics
 
-    return chunk
+    return learn
+
+
+def stack_updates(metrics: list[dict[str, jax.Array]]) -> dict[str, jax.Array]:
+    """Per-update metrics dicts ([S] each) -> one dict of [S, n_updates]."""
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs, axis=1), *metrics)
 
 
 _CACHE: dict[Any, Farm] = {}
@@ -255,15 +292,18 @@ def build_farm(cfg: SweepConfig, env: Any = None,
         env = mjx_env.make(cfg.env, **task_overrides(cfg))
     sharding = make_sharding(devices)
     train = ppo.make_train(cfg.ppo, env, step_envs=rollout.flat_runs_step(env))
-    donate = (0,) if devices[0].platform != "cpu" else ()  # CPU buffers cannot be donated
+    gpu = devices[0].platform != "cpu"  # CPU buffers cannot be donated
     farm = Farm(
         cfg=cfg, env=env, sharding=sharding, n_slots=n_slots,
         # Init runs once on the host CPU (`init_state`) and is then sharded (a sharded init hung
         # on jax 0.10's CPU when the orthogonal init still called LAPACK; see
         # networks.orthogonal_kernels).
         init_fn=jax.jit(jax.vmap(train.init)),
-        chunk_fn=jax.jit(make_chunk(train.update_chunk), static_argnums=2,
-                         out_shardings=sharding, donate_argnums=donate),
+        collect_fn=jax.jit(jax.vmap(train.collect), out_shardings=sharding,
+                           donate_argnums=(0,) if gpu else ()),
+        learn_fn=jax.jit(make_learn(train.learn_update), out_shardings=sharding,
+                         donate_argnums=(0, 1) if gpu else ()),
+        stack_fn=jax.jit(stack_updates, out_shardings=sharding),
     )
     _CACHE[key] = farm
     return farm

@@ -1,6 +1,6 @@
 """PPO with stable-baselines3's maths, as pure per-run functions to vmap over many runs.
 
-    init, update_chunk = make_train(cfg, env)
+    init, update_chunk, *_ = make_train(cfg, env)
     state = jax.vmap(init)(keys, hparams)                       # [R] runs
     state = jax.vmap(init)(keys, hparams, env_params)           # + each run's env.reset data
     chunk = jax.jit(jax.vmap(update_chunk, in_axes=(0, None)), static_argnums=1)
@@ -66,14 +66,31 @@ class TrainState:
         return self.env_state.obs
 
 
+class Rollout(NamedTuple):
+    """What one update's learning needs from its collection: the flattened rollout and the key
+    of its minibatch permutations."""
+
+    data: losses.Minibatch
+    """The rollout [n_envs * n_steps] (env major), advantages and returns included."""
+    key: jax.Array
+    """PRNG key of `learn`'s minibatch permutations."""
+
+
 class PPOTrain(NamedTuple):
-    """The two pure per-run functions `make_train` builds."""
+    """The pure per-run functions `make_train` builds."""
 
     init: Callable[..., TrainState]
     """init(key, hparams=None, env_params=None) -> TrainState; hparams None means
     `PPOHParams.from_config(cfg)`; env_params is stored and given to every env.reset."""
     update_chunk: Callable[[TrainState, int], tuple[TrainState, dict[str, jax.Array]]]
     """update_chunk(state, n_updates: int) -> (state, metrics {name: [n_updates]})."""
+    collect: Callable[[TrainState], tuple[TrainState, Rollout, dict[str, jax.Array]]]
+    """An update's first half: collect(state) -> (state, rollout, metrics): the rollout, GAE,
+    the env state, counters and key moved on; params and Adam moments untouched."""
+    learn_update: Callable[[TrainState, Rollout], tuple[TrainState, dict[str, jax.Array]]]
+    """Its second half: learn_update(state, rollout) -> (state, metrics): the epochs of
+    minibatch Adam steps. `update_chunk`'s update is `learn_update(*collect(state)[:2])`, with
+    the two halves' metrics merged (the farm compiles the halves as two programs)."""
 
 
 def make_optimizer(cfg: PPOConfig) -> optax.GradientTransformation:
@@ -169,7 +186,7 @@ def make_train(cfg: PPOConfig, env: Env, step_envs: Any = None) -> PPOTrain:
             n_updates=jnp.zeros((), jnp.int32),
         )
 
-    def update(state: TrainState, _: Any) -> tuple[TrainState, dict[str, jax.Array]]:
+    def collect(state: TrainState) -> tuple[TrainState, Rollout, dict[str, jax.Array]]:
         key, k_rollout, k_learn = jax.random.split(state.key, 3)
         hp = state.hparams
         env_state, stats, traj, last_values = rollout.collect_rollout(
@@ -186,26 +203,38 @@ def make_train(cfg: PPOConfig, env: Env, step_envs: Any = None) -> PPOTrain:
             old_values=flatten_rollout(traj.values), old_log_prob=flatten_rollout(traj.log_prob),
             advantages=flatten_rollout(advantages), returns=flatten_rollout(returns),
         )
-        params, opt_state, train_metrics = learn(
-            cfg, state.params, state.opt_state, hp, data, k_learn
-        )
         state = state.replace(
-            params=params, opt_state=opt_state, env_state=env_state, episode_stats=stats,
-            key=key, env_steps=state.env_steps + cfg.samples_per_update,
-            n_updates=state.n_updates + 1,
+            env_state=env_state, episode_stats=stats, key=key,
+            env_steps=state.env_steps + cfg.samples_per_update, n_updates=state.n_updates + 1,
         )
         metrics = {
             "time/total_timesteps": state.env_steps,
             **rollout.window_means(stats, has_success="success" in env_state.info),
+        }
+        return state, Rollout(data=data, key=k_learn), metrics
+
+    def learn_update(state: TrainState, batch: Rollout) -> tuple[TrainState, dict[str, jax.Array]]:
+        hp = state.hparams
+        params, opt_state, train_metrics = learn(
+            cfg, state.params, state.opt_state, hp, batch.data, batch.key
+        )
+        state = state.replace(params=params, opt_state=opt_state)
+        metrics = {
             **train_metrics,
-            "train/explained_variance": losses.explained_variance(data.old_values, data.returns),
+            "train/explained_variance": losses.explained_variance(batch.data.old_values,
+                                                                  batch.data.returns),
             "train/std": jnp.mean(jnp.exp(params["log_std"])),
             "train/learning_rate": hp.learning_rate,
             "train/n_updates": state.n_updates * cfg.n_epochs,  # SB3 counts epochs
         }
         return state, metrics
 
+    def update(state: TrainState, _: Any) -> tuple[TrainState, dict[str, jax.Array]]:
+        state, batch, rollout_metrics = collect(state)
+        state, learn_metrics = learn_update(state, batch)
+        return state, {**rollout_metrics, **learn_metrics}
+
     def update_chunk(state: TrainState, n_updates: int) -> tuple[TrainState, dict[str, jax.Array]]:
         return jax.lax.scan(update, state, None, length=n_updates)
 
-    return PPOTrain(init=init, update_chunk=update_chunk)
+    return PPOTrain(init=init, update_chunk=update_chunk, collect=collect, learn_update=learn_update)

@@ -1,13 +1,12 @@
 """Where a farm's chunk spends its compile and its run time, piece by piece (run from the repo
-root: `python3 scripts/gpu/profile_chunk.py configs/paper.yaml [OUT.json]`): each piece is
+root: `python3 scripts/gpu/profile_chunk.py configs/paper.yaml [OUT.json [KEY=VALUE ...]]`): each piece is
 compiled on its own for the farm's shapes and timed, then run and timed (median of 5):
 the env step of all runs' envs as one flat batch [S * E] (what `rollout.flat_runs_step`
 steps), one update's rollout of every run (`n_steps` env steps, policy, auto-reset), one
-update's learning of every run (`n_epochs` x minibatches of Adam steps on a rollout's data) and
-the whole chunk; then the rollout and the learning compiled at once in two threads (what a
-chunk split in two programs would wait for). Compile times are XLA's alone (lowering timed
-apart)."""
-import concurrent.futures as cf
+update's learning of every run (`n_epochs` x minibatches of Adam steps on a rollout's data),
+then the farm's own compile of its two programs (`collect`, `learn`: traces, then both
+compiles at once in two threads) and one chunk's run. Piece compile times are XLA's alone
+(lowering timed apart)."""
 import functools
 import json
 import sys
@@ -31,7 +30,6 @@ jax.block_until_ready(state)
 S, E, T = farm.n_slots, cfg.ppo.n_envs, cfg.ppo.n_steps
 print(f"{cfg.env}: {S} runs x {E} envs, {T} steps per update", flush=True)
 rows = {}
-lowered_pieces = {}
 
 
 def piece(name, fn, *args, repeat=5):
@@ -47,7 +45,6 @@ def piece(name, fn, *args, repeat=5):
         jax.block_until_ready(compiled(*args))
         runs.append(time.perf_counter() - t)
     rows[name] = {"trace_lower_s": t1 - t0, "compile_s": t2 - t1, "run_s": float(np.median(runs))}
-    lowered_pieces[name] = (fn, args)
     print(f"{name:10s} trace+lower {t1 - t0:6.2f} s  compile {t2 - t1:6.2f} s  "
           f"run {rows[name]['run_s'] * 1e3:8.2f} ms", flush=True)
 
@@ -79,27 +76,18 @@ learn = functools.partial(ppo.learn, cfg.ppo)
 piece("learn", jax.vmap(learn), state.params, state.opt_state, state.hparams, data,
       jax.random.split(key, S))
 
-n_updates = cfg.chunk_sizes()[0]
+# The farm's own way: both programs traced, then compiled at once in two threads.
+jax.clear_caches()  # it would not compile the same programs again
 t0 = time.perf_counter()
-lowered = farm.chunk_fn.lower(*farm.input_shapes(), n_updates)
+farm.compiled.clear()
+farm.start_compile()
+farm.compile_chunk()
 t1 = time.perf_counter()
-compiled = lowered.compile(farm.chunk_options())
+n_updates = cfg.chunk_sizes()[0]
+jax.block_until_ready(farm.chunk(state, failed, n_updates))
 t2 = time.perf_counter()
-out = compiled(state, failed)
-jax.block_until_ready(out)
-t3 = time.perf_counter()
-rows[f"chunk_{n_updates}"] = {"trace_lower_s": t1 - t0, "compile_s": t2 - t1, "run_s": t3 - t2}
-print(f"chunk({n_updates}) trace+lower {t1 - t0:6.2f} s  compile {t2 - t1:6.2f} s  run {t3 - t2:6.2f} s")
-# Lowered afresh, jax's in-memory caches cleared (it would not compile the same program
-# again), then both compiles at once.
-jax.clear_caches()
-again = [jax.jit(fn).lower(*args) for fn, args in
-         (lowered_pieces["rollout"], lowered_pieces["learn"])]
-t0 = time.perf_counter()
-with cf.ThreadPoolExecutor(2) as pool:
-    list(pool.map(lambda lowered: lowered.compile(farm.chunk_options()), again))
-rows["rollout_and_learn_in_parallel"] = {"compile_s": time.perf_counter() - t0}
-print(f"rollout || learn compile {time.perf_counter() - t0:6.2f} s", flush=True)
+rows[f"farm_chunk_{n_updates}"] = {"trace_lower_compile_s": t1 - t0, "run_s": t2 - t1}
+print(f"farm: collect and learn traced and compiled {t1 - t0:6.2f} s, chunk({n_updates}) run {t2 - t1:6.2f} s")
 device = jax.devices()[0]
 result = {"config": sys.argv[1], "device": getattr(device, "device_kind", device.platform),
           "jax": jax.__version__, "runs": S, "envs": E, "n_steps": T, "pieces": rows}

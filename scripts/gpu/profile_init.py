@@ -1,7 +1,7 @@
 """Where a farm's start-up goes, step by step and without the compile thread (run from the repo
 root: `python3 scripts/gpu/profile_init.py configs/paper_kinematic.yaml`): jax backend, env build,
-per-run inputs, the init program's trace, compile and run, the host round trip, then the chunk's
-trace and compile. On this 2-core CPU (paper_kinematic, session 5): init trace 0.7 s, compile
+per-run inputs, the init program's trace, compile and run, the host round trip, then the
+traces and compiles of the update's two programs (`collect`, `learn`), one after the other. On this 2-core CPU (paper_kinematic, session 5): init trace 0.7 s, compile
 6.0 s; chunk trace 7.7 s, compile 24.2 s."""
 import sys
 import time
@@ -24,6 +24,7 @@ h = F.to_host(st); lap("to_host")
 s = farm.shard(h); jax.block_until_ready(s); lap("shard")
 shapes = farm.input_shapes(); lap("input_shapes (eval_shape)")
 print("state MB", sum(x.nbytes for x in jax.tree_util.tree_leaves(h)) / 1e6, flush=True)
-n = cfg.chunk_sizes()[0]
-lo = farm.chunk_fn.lower(*shapes, n); lap(f"chunk({n}) trace+lower")
-lo.compile(farm.chunk_options()); lap(f"chunk({n}) compile")
+lo = farm.lower_collect(); lap("collect trace+lower")
+ll = farm.lower_learn(lo); lap("learn trace+lower")
+lo.compile(farm.chunk_options()); lap("collect compile")
+ll.compile(farm.chunk_options()); lap("learn compile")

@@ -1,0 +1,42 @@
+"""The farm's update as two programs (`collect`, `learn`) against `update_chunk`'s one scan."""
+
+import jax
+import numpy as np
+
+from tests.toy_env import ReachEnv
+from train import farm as F
+from train import ppo, sweep
+
+
+def test_two_programs_equal_the_update_scan_and_freeze_a_diverged_run():
+    """3 updates of 3 runs (run 2 diverges: lr 1e30) through `Farm.chunk` against
+    `jax.vmap(update_chunk)` of the same inputs: the healthy runs' states and metrics agree,
+    run 2 is flagged with its params and Adam moments those it had before its first update."""
+    cfg = sweep.from_dict(dict(n_runs=3, total_timesteps=3 * 256, chunk_updates=3,
+                               learning_rates=[1e-3, 3e-3, 1e30],
+                               ppo=dict(n_envs=4, n_steps=64, n_epochs=2, batch_size=64)))
+    env = ReachEnv()
+    farm = F.build_farm(cfg, env=env, devices=jax.devices()[:1])
+    state0, failed = farm.init_state()
+    host0 = F.to_host(state0)
+    state, failed, metrics = farm.chunk(state0, failed, 3)
+    state, failed, metrics = F.to_host((state, failed, metrics))
+
+    train = ppo.make_train(cfg.ppo, env)
+    ref_state, ref_metrics = jax.jit(jax.vmap(train.update_chunk, in_axes=(0, None)),
+                                     static_argnums=1)(farm.shard(host0), 3)
+    ref_state, ref_metrics = F.to_host((ref_state, ref_metrics))
+
+    assert failed.tolist() == [False, False, True]
+    assert set(metrics) == set(ref_metrics) and metrics["train/loss"].shape == (3, 3)
+    healthy = lambda x: x[:2]  # noqa: E731
+    for k in metrics:
+        np.testing.assert_allclose(healthy(metrics[k]), healthy(ref_metrics[k]), rtol=1e-5,
+                                   atol=1e-6, err_msg=k)
+    jax.tree_util.tree_map(
+        lambda a, b: np.testing.assert_allclose(healthy(a), healthy(b), rtol=1e-5, atol=1e-6),
+        state, ref_state)
+    assert np.abs(state.params["log_std"][0] - host0.params["log_std"][0]).max() > 0  # it learned
+    for new, old in ((state.params, host0.params), (state.opt_state, host0.opt_state)):
+        jax.tree_util.tree_map(lambda a, b: np.testing.assert_array_equal(a[2], b[2]), new, old)
+    np.testing.assert_array_equal(state.env_steps, [768, 768, 768])
