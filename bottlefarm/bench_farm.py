@@ -3,8 +3,8 @@
 Farm: the sweep config (default configs/paper.yaml, sizes from `--runs`, `--timesteps`) trained
 in its jitted chunks on the visible devices, start-up timed apart from training (`init_s`: the
 env and farm built (`build_s`), then the init program compiled and run on the host CPU
-(`init_program_s`) while the chunk compiles in a worker thread; `compile_s`: the wait for that
-compile after the init);
+(`init_program_s`) while the update's two programs compile in worker threads; `compile_s`:
+the wait for those compiles after the init);
 nothing is written but the JSON. SB3: PPO with the same hyperparameters on the CPU MuJoCo twin
 (`mjx_env.make_gym`), one env per process (n_steps = the farm's samples per update), once alone
 and once as `--sb3-procs` processes at the same time (default one per CPU core, one torch
@@ -39,11 +39,11 @@ def time_farm(cfg: SweepConfig) -> dict[str, Any]:
     farm = F.build_farm(cfg)
     build_s = time.perf_counter() - t0
     sizes = cfg.chunk_sizes()
-    farm.start_compile(sizes)  # in a worker thread, overlapping the init
+    farm.start_compile()  # in worker threads, overlapping the init
     state, failed = farm.init_state()
     jax.block_until_ready(state)
     init_s = time.perf_counter() - t0
-    compile_s = sum(farm.compile_chunk(state, failed, n) for n in sorted(set(sizes)))
+    compile_s = farm.compile()
     chunk_s, metrics = [], None
     t_train = time.perf_counter()
     for n in sizes:

@@ -1,4 +1,4 @@
-"""The PPO farm: every run of a sweep in one jitted program, the runs axis sharded over devices.
+"""The PPO farm: a sweep's runs vmapped in two jitted programs, the runs axis sharded over devices.
 
     farm = build_farm(sweep_cfg)                 # env, jitted programs (cached per shape)
     state, failed = farm.init_state()            # TrainState with leading axis [n_slots]
@@ -161,13 +161,11 @@ class Farm:
         return (jax.tree_util.tree_map(spec, self.state_shapes()),
                 spec(jax.ShapeDtypeStruct((self.n_slots,), jnp.bool_)))
 
-    def start_compile(self, sizes: Sequence[int] = ()) -> None:
+    def start_compile(self) -> None:
         """Compile `collect` and `learn` in worker threads from the state's shapes, so the
         compiles (and the traces behind them) overlap `init_state` (XLA compiles without the
-        GIL), the two compiles overlapping each other; `chunk` and `compile_chunk` wait for
-        them. Nothing happens if they are compiled or started already. `sizes` (chunk lengths)
-        is accepted for callers that name them: one compile serves every length."""
-        del sizes
+        GIL), the two compiles overlapping each other; `chunk` and `compile` wait for them.
+        Nothing happens if they are compiled or started already."""
         if self.compiled:
             return
         options = self.chunk_options()
@@ -196,12 +194,9 @@ class Farm:
             collect.out_info)
         return self.learn_fn.lower(state, batch, self.input_shapes()[1])
 
-    def compile_chunk(self, state: ppo.TrainState | None = None, failed: jax.Array | None = None,
-                      n_updates: int | None = None) -> float:
-        """Compile `collect` and `learn` (once per farm), or wait for `start_compile`'s; the
-        seconds this call took. The arguments are accepted for callers that have them: the
-        programs are compiled from the farm's own shapes, for every chunk length."""
-        del state, failed, n_updates
+    def compile(self) -> float:
+        """Compile `collect` and `learn` (once per farm, from its shapes: they serve every
+        chunk length), or wait for `start_compile`'s; the seconds this call took."""
         t0 = time.perf_counter()
         if not self.compiled:
             options = self.chunk_options()
@@ -215,7 +210,7 @@ class Farm:
 
     def chunk(self, state: ppo.TrainState, failed: jax.Array, n_updates: int):
         """`n_updates` PPO updates of every run (see module docstring)."""
-        self.compile_chunk()
+        self.compile()
         collect, learn = self.compiled["collect"], self.compiled["learn"]
         metrics = []
         for _ in range(n_updates):

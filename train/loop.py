@@ -127,7 +127,7 @@ def run_sweep(cfg: SweepConfig, *, resume: bool = False, env: Any = None, show_p
     else:
         if writer:
             save_resolved(cfg, out / "config.yaml")
-        farm.start_compile(cfg.chunk_sizes())  # both chunk lengths, overlapping the init
+        farm.start_compile()  # in worker threads, overlapping the init
         state, failed = farm.init_state()
         progress = {"updates_done": np.int64(0), "failed": np.zeros(cfg.n_runs, bool),
                     "failed_at": np.full(cfg.n_runs, -1, np.int64),
@@ -146,7 +146,7 @@ def run_sweep(cfg: SweepConfig, *, resume: bool = False, env: Any = None, show_p
     try:
         while done_updates < cfg.n_updates and (max_chunks is None or chunks < max_chunks):
             n = cfg.chunk_sizes(done_updates)[0]
-            compile_s += farm.compile_chunk(state, failed, n)
+            compile_s += farm.compile()
             t0 = time.perf_counter()
             failed_before = progress["failed_at"]
             state, failed, metrics = farm.chunk(state, failed, n)

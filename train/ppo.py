@@ -237,4 +237,5 @@ def make_train(cfg: PPOConfig, env: Env, step_envs: Any = None) -> PPOTrain:
     def update_chunk(state: TrainState, n_updates: int) -> tuple[TrainState, dict[str, jax.Array]]:
         return jax.lax.scan(update, state, None, length=n_updates)
 
-    return PPOTrain(init=init, update_chunk=update_chunk, collect=collect, learn_update=learn_update)
+    return PPOTrain(init=init, update_chunk=update_chunk, collect=collect,
+                    learn_update=learn_update)

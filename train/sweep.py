@@ -8,7 +8,7 @@ fields and `env_overrides:` keys are `mjx_env.task.TaskConfig` fields. Everythin
 here, before any JAX compile: an unknown key, a wrong type or an impossible value raises a
 `SweepConfigError` naming the key and what is allowed.
 
-Runs of one sweep (one jitted program) share the env and every shape, but may differ in
+Runs of one sweep (in the same jitted programs) share the env and every shape, but may differ in
 arrays: per-run learning rates and entropy coefficients (`PPOHParams`), and per-run
 domain-randomization ranges (`pitch_ranges_m_per_rad`, `friction_ranges_nm`), which
 `run_dr_ranges` resolves into keyword arguments of the env's `dr_params`; the farm passes the
@@ -37,7 +37,7 @@ class SweepConfigError(ValueError):
 
 @dataclasses.dataclass(frozen=True)
 class SweepConfig:
-    """One sweep: `n_runs` PPO runs of one env, trained together in one jitted program."""
+    """One sweep: `n_runs` PPO runs of one env, trained together in the same jitted programs."""
 
     name: str = "sweep"
     """Sweep name; results go to `results/<name>/` unless `out` is set."""
@@ -52,7 +52,7 @@ class SweepConfig:
     total_timesteps: int = 100_000
     """Env steps per run (the paper's 100k); rounded up to whole updates, as SB3 does."""
     chunk_updates: int = 7
-    """PPO updates per jitted chunk; metrics and checkpoints reach disk after each chunk."""
+    """PPO updates per chunk; metrics and checkpoints reach disk after each chunk."""
     ppo: PPOConfig = dataclasses.field(default_factory=PPOConfig)
     """PPO settings (SB3 defaults with the paper's lr 1e-3 and gamma 0.99)."""
     learning_rates: tuple[float, ...] | None = None
@@ -78,7 +78,7 @@ class SweepConfig:
 
     @property
     def n_chunks(self) -> int:
-        """Jitted chunks per run (the last may be shorter, which compiles a second program)."""
+        """Chunks per run (the last may be shorter)."""
         return math.ceil(self.n_updates / self.chunk_updates)
 
     def chunk_sizes(self, updates_done: int = 0) -> list[int]:

@@ -1,7 +1,7 @@
 """Where a farm's chunk spends its compile and its run time, piece by piece (run from the repo
-root: `python3 scripts/gpu/profile_chunk.py configs/paper.yaml [OUT.json [KEY=VALUE ...]]`): each piece is
-compiled on its own for the farm's shapes and timed, then run and timed (median of 5):
-the env step of all runs' envs as one flat batch [S * E] (what `rollout.flat_runs_step`
+root: `python3 scripts/gpu/profile_chunk.py configs/paper.yaml [OUT.json [KEY=VALUE ...]]`):
+each piece is compiled on its own for the farm's shapes and timed, then run and timed (median
+of 5): the env step of all runs' envs as one flat batch [S * E] (what `rollout.flat_runs_step`
 steps), one update's rollout of every run (`n_steps` env steps, policy, auto-reset), one
 update's learning of every run (`n_epochs` x minibatches of Adam steps on a rollout's data),
 then the farm's own compile of its two programs (`collect`, `learn`: traces, then both
@@ -81,13 +81,14 @@ jax.clear_caches()  # it would not compile the same programs again
 t0 = time.perf_counter()
 farm.compiled.clear()
 farm.start_compile()
-farm.compile_chunk()
+farm.compile()
 t1 = time.perf_counter()
 n_updates = cfg.chunk_sizes()[0]
 jax.block_until_ready(farm.chunk(state, failed, n_updates))
 t2 = time.perf_counter()
 rows[f"farm_chunk_{n_updates}"] = {"trace_lower_compile_s": t1 - t0, "run_s": t2 - t1}
-print(f"farm: collect and learn traced and compiled {t1 - t0:6.2f} s, chunk({n_updates}) run {t2 - t1:6.2f} s")
+print(f"farm: collect and learn traced and compiled {t1 - t0:6.2f} s, "
+      f"chunk({n_updates}) run {t2 - t1:6.2f} s")
 device = jax.devices()[0]
 result = {"config": sys.argv[1], "device": getattr(device, "device_kind", device.platform),
           "jax": jax.__version__, "runs": S, "envs": E, "n_steps": T, "pieces": rows}
