@@ -191,28 +191,60 @@ class UnscrewEnv(Env):
         # Singularity from the last iteration's Jacobians only (as the CPU twin): one SVD per arm.
         return q, T.min_singular_value(jac[-1], xp=jnp) < cfg.singular_threshold
 
-    def _substeps(self, m: mjx.Model, d: mjx.Data) -> mjx.Data:
+    def _substeps(self, params: randomize.WorldParams, d: mjx.Data, batched: bool) -> mjx.Data:
         """`n_substeps` of `mjx.step` with the sensors off: the task reads one sensor, the right
         wrist's force (with the thread), after the last substep only. That reading is computed
         once, from the last substep's forward pass with the velocity it started from, which is
         what `mj_step` writes (it reads sensors before integrating; equal within 1e-5, tested).
         Without the thread `sensordata` is not kept up to date. On this CPU: 12 % of the
-        physics time."""
-        quiet = m.replace(opt=m.opt.replace(disableflags=m.opt.disableflags | mjx.DisableBit.SENSOR))
+        physics time. `batched`: `params` and `d` have a leading world axis, and the loop runs
+        around `jax.vmap(mjx.step)` (see `step_batch`)."""
+
+        def physics(p, dd):
+            m = self.world_model(p)
+            return mjx.step(m.replace(opt=m.opt.replace(
+                disableflags=m.opt.disableflags | mjx.DisableBit.SENSOR)), dd)
+
+        def wrist(p, dd, qvel):
+            return mjx.sensor_acc(self.world_model(p), dd.replace(qvel=qvel)).sensordata
+
+        if batched:
+            physics, wrist = jax.vmap(physics), jax.vmap(wrist)
 
         def substep(_, carry):
             dd, _ = carry
-            return mjx.step(quiet, dd), dd.qvel
+            return physics(params, dd), dd.qvel
 
         d, qvel = jax.lax.fori_loop(0, self.cfg.n_substeps, substep, (d, d.qvel))
         if not self.has_thread:
             return d
-        return d.replace(sensordata=mjx.sensor_acc(m, d.replace(qvel=qvel)).sensordata)
+        return d.replace(sensordata=wrist(params, d, qvel))
 
     def step(self, state: State, action: jax.Array) -> State:
+        return self._step(state, action, batched=False)
+
+    def step_batch(self, state: State, action: jax.Array) -> State:
+        """`jax.vmap(self.step)(state, action)` for states and actions with a leading world
+        axis, traced with the physics substeps' loop outside the vmap: a loop traced under a
+        vmap is traced once per world and then batched (JAX replays its body), so this traces
+        MJX's step once instead of twice (the same program; bit-identical, tested)."""
+        return self._step(state, action, batched=True)
+
+    def _step(self, state: State, action: jax.Array, batched: bool) -> State:
+        each = jax.vmap if batched else (lambda f: f)
+        d, singular, keys = each(self._command)(state, action)
+        if self.cfg.mode == "kinematic":
+            d, R, p = each(self._kinematic_move)(d)
+        else:
+            params = randomize.WorldParams(state.info["pitch"], state.info["friction"])
+            d = self._substeps(params, d, batched)
+            d, R, p = each(self._after_physics)(d)
+        return each(self._finish)(state, d, R, p, singular, keys)
+
+    def _command(self, state: State, action: jax.Array):
+        """Eq. 2's targets, the IK and the arms' new joint commands in `ctrl`: (Data, singular
+        flags [2], the keys of the observation noise and of the next step)."""
         cfg, info = self.cfg, state.info
-        params = randomize.WorldParams(info["pitch"], info["friction"])
-        m = self.world_model(params)
         d = state.pipeline_state
         k_ft, k_obs, k_next = jax.random.split(info["rng"], 3)
 
@@ -228,21 +260,31 @@ class UnscrewEnv(Env):
         # Refused targets keep the previous command.
         q_prev = d.ctrl[self._arm_ctrl]
         q_cmd = jnp.where(singular[:, None], q_prev, q_t)
-        d = d.replace(ctrl=d.ctrl.at[self._arm_ctrl].set(q_cmd))
+        return d.replace(ctrl=d.ctrl.at[self._arm_ctrl].set(q_cmd)), singular, (k_obs, k_next)
 
-        if cfg.mode == "kinematic":
-            # The arm chains' FK gives the poses; the Data's derived fields (xpos, site_xpos,
-            # ...) stay those of the reset (`mjx.kinematics(env.mjx_model, d)` brings them up
-            # to date, e.g. to render), as nothing in the task reads them.
-            d = d.replace(qpos=d.qpos.at[self._arm_qpos].set(q_cmd))
-            R, p, _ = self._chains.fk(q_cmd)
-        else:
-            d = self._substeps(m, d)
-            if self.has_thread:
-                hinge = d.qpos[self.ids.cap_hinge_qpos]
-                engaged = d.eq_active[self.ids.thread_eq] & (hinge < cfg.release_angle_rad)
-                d = d.replace(eq_active=d.eq_active.at[self.ids.thread_eq].set(engaged))
-            R, p = self._poses(d)
+    def _kinematic_move(self, d: mjx.Data):
+        """The kinematic mode's move: the arms jump to their commands, the arm chains' FK gives
+        the poses; the Data's derived fields (xpos, site_xpos, ...) stay those of the reset
+        (`mjx.kinematics(env.mjx_model, d)` brings them up to date, e.g. to render), as nothing
+        in the task reads them."""
+        q_cmd = d.ctrl[self._arm_ctrl]
+        R, p, _ = self._chains.fk(q_cmd)
+        return d.replace(qpos=d.qpos.at[self._arm_qpos].set(q_cmd)), R, p
+
+    def _after_physics(self, d: mjx.Data):
+        """The thread's release past `release_angle_rad`, and the grasp poses."""
+        if self.has_thread:
+            hinge = d.qpos[self.ids.cap_hinge_qpos]
+            engaged = d.eq_active[self.ids.thread_eq] & (hinge < self.cfg.release_angle_rad)
+            d = d.replace(eq_active=d.eq_active.at[self.ids.thread_eq].set(engaged))
+        R, p = self._poses(d)
+        return d, R, p
+
+    def _finish(self, state: State, d: mjx.Data, R: jax.Array, p: jax.Array,
+                singular: jax.Array, keys) -> State:
+        """Eq. 3 observation, Eq. 5 reward, success and step limit, the next state."""
+        cfg, info = self.cfg, state.info
+        k_obs, k_next = keys
         theta = info["theta"] + T.yaw_increment(info["R"], R, xp=jnp)
         rel = T.relative_angle(theta[0], theta[1])
         reward = T.reward(rel, xp=jnp)

@@ -177,13 +177,26 @@ def test_substeps_read_the_sensor_as_mj_step(thread_env):
     def both(d, params):
         m = env.world_model(params)
         ref = jax.lax.fori_loop(0, env.cfg.n_substeps, lambda _, dd: mjx.step(m, dd), d)
-        return env._substeps(m, d), ref
+        return env._substeps(params, d, batched=False), ref
 
     ours, ref = jax.jit(jax.vmap(both))(d, params)
     assert np.abs(np.asarray(ref.sensordata)).max() > 1.0  # the wrists carry load
     for field in ("qpos", "qvel", "sensordata", "site_xpos"):
         np.testing.assert_allclose(getattr(ours, field), getattr(ref, field), atol=1e-5, rtol=1e-5,
                                    err_msg=field)
+
+
+@pytest.mark.parametrize("name", ["thread_env", "kin_env"])
+def test_step_batch_is_the_vmapped_step(name, request):
+    """`step_batch` (the substeps' loop around the vmap) gives `jax.vmap(step)`'s states bit
+    for bit, over a few steps of random actions (dynamics with the thread, and kinematic)."""
+    batched = request.getfixturevalue(name)
+    step_batch = jax.jit(batched.env.step_batch)
+    s = ref = batched.reset(KEYS)
+    for a in jax.random.uniform(jax.random.PRNGKey(5), (3, BATCH, 2), minval=-1, maxval=1):
+        s, ref = step_batch(s, a), batched.step(ref, a)
+    assert np.abs(np.asarray(s.obs) - np.asarray(batched.reset(KEYS).obs)).max() > 1e-3  # it moved
+    jax.tree_util.tree_map(np.testing.assert_array_equal, s, ref)
 
 
 def test_kinematic_step_state_brings_poses_up_to_date(kin_env):

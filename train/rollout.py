@@ -113,9 +113,10 @@ def window_means(stats: EpisodeStats, has_success: bool) -> dict[str, jax.Array]
 
 def flat_runs_step(env: Any) -> Any:
     """`jax.vmap(env.step)` for a program that vmaps runs around the rollout (the farm): under
-    that outer vmap it steps the runs' envs [R, E] as one flat batch [R * E], so the env's
-    program is traced once at that size instead of being batched a second time from the
-    per-run trace (on the 2-core CPU, the DR chunk: trace 13.1 -> 8.3 s, compile 36.0 -> 34.4 s).
+    that outer vmap it steps the runs' envs [R, E] as one flat batch [R * E] (`batch_step`), so
+    the env's program is traced once at that size instead of being batched a second time from
+    the per-run trace (on the 2-core CPU, the DR chunk: trace 13.1 -> 8.3 s, compile 36.0 ->
+    34.4 s).
 
     Its unbatched meaning is the identity (`env.step` returns the state's structure and
     shapes), so that the per-run trace costs nothing; only its batched rule steps, and
@@ -130,7 +131,7 @@ def flat_runs_step(env: Any) -> Any:
         return state
 
     step = jax.custom_batching.custom_vmap(unbatched)
-    batched = jax.vmap(env.step)
+    batched = batch_step(env)
 
     @step.def_vmap
     def _flat(axis_size, in_batched, state, action):
@@ -145,6 +146,12 @@ def flat_runs_step(env: Any) -> Any:
         return out, jax.tree_util.tree_map(lambda _: True, out)
 
     return step
+
+
+def batch_step(env: Any) -> Any:
+    """The env's step over a leading batch axis: its own `step_batch` where it has one (the MJX
+    env's traces its physics loop once, outside the vmap), else `jax.vmap(env.step)`."""
+    return getattr(env, "step_batch", None) or jax.vmap(env.step)
 
 
 def reset_envs(env: Any, keys: jax.Array, env_params: Any = None) -> Any:
@@ -189,10 +196,10 @@ def collect_rollout(
     Per step, as SB3: sample a ~ N(mu(s), std); step the env with clip(a, low, high); where the
     episode was truncated add gamma * V(terminal obs) to the reward; where done, continue from a
     fresh `env.reset` (given `env_params` unless None, see module docstring). `step_envs` steps
-    the batch (default `jax.vmap(env.step)`; the farm's `flat_runs_step`). Returns (env_state,
+    the batch (default `batch_step(env)`; the farm's `flat_runs_step`). Returns (env_state,
     stats, transitions [T, E], V(last obs) [E]).
     """
-    step_envs = jax.vmap(env.step) if step_envs is None else step_envs
+    step_envs = batch_step(env) if step_envs is None else step_envs
     n_envs = env_state.done.shape[0]
     has_truncation = "truncation" in env_state.info
     has_success = "success" in env_state.info
