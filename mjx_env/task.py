@@ -118,14 +118,17 @@ class TaskConfig:
     """Constraint solver iterations (MuJoCo's `opt.iterations`; MJX runs faster with fewer)."""
     solver_ls_iterations: int = 50
     """Solver line-search iterations (`opt.ls_iterations`)."""
-    mjx_solver_iterations: int = 4
+    mjx_solver_iterations: int = 3
     """Solver iterations in the MJX env (the CPU twin keeps `solver_iterations`). On the thread
-    scene 4 Newton iterations (with 4 line-search ones) give the same states as 8, bit for bit,
-    over 100 control steps of 256 worlds with pitch 0.2-0.8 mm/rad and friction 0.05-0.8 N*m
-    (3 is the least that does; 2 moves the relative angle by 3e-3 rad), 17 % faster per step
-    on this CPU than 8; they match the CPU twin to 1e-4 rad (tested)."""
-    mjx_ls_iterations: int = 4
-    """Line-search iterations in the MJX env (see `mjx_solver_iterations`)."""
+    scene 3 Newton iterations with 2 line-search ones give the same states as 8 + 8, bit for
+    bit, over 100 control steps of 256 worlds with pitch 0.2-0.8 mm/rad and friction 0.05-0.8
+    N*m (both at these defaults and at `paper.yaml`'s 12 x 1/120 s; 2 Newton iterations move the
+    relative angle by 3e-3 rad, 1 line-search one by 2e-3 rad); on this CPU a DR control step
+    takes 18 % less time than at 4 + 4 (which took 17 % less than 8 + 8); they match the CPU
+    twin to 1e-4 rad (tested)."""
+    mjx_ls_iterations: int = 2
+    """Line-search iterations in the MJX env (see `mjx_solver_iterations`). Each costs its full
+    time in a vmapped batch: MJX's line search is a scan whose `cond` becomes a select."""
     mjx_solver_tolerance: float = 1e-6
     """Solver tolerance in the MJX env (MuJoCo's `opt.tolerance`). A vmapped batch iterates
     until every world is below it; at MuJoCo's 1e-8, which float32 rarely reaches, it always
