@@ -9,9 +9,9 @@ also without robot friction and limits = the lean task scene); cg the CG solver;
 v0 316 ms per control step, fixonly 229, nofric 264, nolim 290; the lean scene ~1.7x faster.
 """
 import json, os, sys, time
-import jax, jax.numpy as jnp, mujoco, numpy as np
+import jax, jax.numpy as jnp, mujoco
 from mujoco import mjx
-from assets import constants as C, scenes, robot
+from assets import constants as C, scenes
 import mjx_env
 
 N = int(sys.argv[1]) if len(sys.argv) > 1 else 16384
@@ -46,7 +46,7 @@ def bench(name, m):
     mujoco.mj_forward(m, d0)
     mx = mjx.put_model(m)
     dx = mjx.put_data(m, d0)
-    ctrl0 = jnp.asarray(d0.qpos[m.actuator_trnid[:, 0]] if False else d0.ctrl)
+    ctrl0 = jnp.asarray(d0.ctrl)
     lo, hi = jnp.asarray(m.actuator_ctrlrange[:, 0]), jnp.asarray(m.actuator_ctrlrange[:, 1])
     # moving targets: every control step nudges each actuator (like a policy acting)
     def ctrl_step(d, t):
