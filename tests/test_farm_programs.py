@@ -20,6 +20,7 @@ def test_two_programs_equal_the_update_scan_and_freeze_a_diverged_run():
     state0, failed = farm.init_state()
     host0 = F.to_host(state0)
     state, failed, metrics = farm.chunk(state0, failed, 3)
+    programs = dict(farm.compiled)
     state, failed, metrics = F.to_host((state, failed, metrics))
 
     train = ppo.make_train(cfg.ppo, env)
@@ -40,3 +41,7 @@ def test_two_programs_equal_the_update_scan_and_freeze_a_diverged_run():
     for new, old in ((state.params, host0.params), (state.opt_state, host0.opt_state)):
         jax.tree_util.tree_map(lambda a, b: np.testing.assert_array_equal(a[2], b[2]), new, old)
     np.testing.assert_array_equal(state.env_steps, [768, 768, 768])
+    # A chunk of another length runs the same two compiled programs.
+    _, _, more = farm.chunk(farm.shard(state), farm.shard(failed), 1)
+    assert more["train/loss"].shape == (3, 1) and farm.compiled == programs
+    assert sorted(programs) == ["collect", "learn"]

@@ -10,8 +10,9 @@ Adam steps) plus a divergence guard: a run whose params or loss turn non-finite 
 `failed` [n_slots] and its params and Adam moments frozen at their last finite values by a
 `jnp.where` mask, so the other runs keep training in the same program. `chunk` calls the two
 `n` times. Two programs rather than one scan over the chunk's updates: XLA compiles the halves
-in less time than the whole (on the 2-core CPU, `paper.yaml`'s 31.3 s chunk against 24.6 +
-1.8 s for its halves), here at once in two threads, and one compile serves every chunk length.
+in less time than the whole (on the 2-core CPU, `paper.yaml` at 2 runs x 8 envs: 31.3 s for a
+chunk of 7 updates against 24.6 + 1.8 s for its rollout and learning), here at once in two
+threads, and one compile serves every chunk length.
 
 Runs differ in seed (run i starts from `fold_in(PRNGKey(seed), i)`, so run i is the same
 whatever `n_runs` or the device count), in the traced hyperparameters of `PPOHParams`
@@ -287,7 +288,7 @@ def build_farm(cfg: SweepConfig, env: Any = None,
         env = mjx_env.make(cfg.env, **task_overrides(cfg))
     sharding = make_sharding(devices)
     train = ppo.make_train(cfg.ppo, env, step_envs=rollout.flat_runs_step(env))
-    gpu = devices[0].platform != "cpu"  # CPU buffers cannot be donated
+    donate = devices[0].platform != "cpu"  # CPU buffers cannot be donated
     farm = Farm(
         cfg=cfg, env=env, sharding=sharding, n_slots=n_slots,
         # Init runs once on the host CPU (`init_state`) and is then sharded (a sharded init hung
@@ -295,9 +296,9 @@ def build_farm(cfg: SweepConfig, env: Any = None,
         # networks.orthogonal_kernels).
         init_fn=jax.jit(jax.vmap(train.init)),
         collect_fn=jax.jit(jax.vmap(train.collect), out_shardings=sharding,
-                           donate_argnums=(0,) if gpu else ()),
+                           donate_argnums=(0,) if donate else ()),
         learn_fn=jax.jit(make_learn(train.learn_update), out_shardings=sharding,
-                         donate_argnums=(0, 1) if gpu else ()),
+                         donate_argnums=(0, 1) if donate else ()),
         stack_fn=jax.jit(stack_updates, out_shardings=sharding),
     )
     _CACHE[key] = farm
