@@ -124,8 +124,8 @@ class TaskConfig:
     bit, over 100 control steps of 256 worlds with pitch 0.2-0.8 mm/rad and friction 0.05-0.8
     N*m (both at these defaults and at `paper.yaml`'s 12 x 1/120 s; 2 Newton iterations move the
     relative angle by 3e-3 rad, 1 line-search one by 2e-3 rad); on this CPU a DR control step
-    takes 18 % less time than at 4 + 4 (which took 17 % less than 8 + 8); they match the CPU
-    twin to 1e-4 rad (tested)."""
+    of 256 worlds takes 4 % less time than at 4 + 4 (162 against 170 ms, interleaved runs; 4 + 4
+    took 17 % less than 8 + 8); they match the CPU twin to 1e-4 rad (tested)."""
     mjx_ls_iterations: int = 2
     """Line-search iterations in the MJX env (see `mjx_solver_iterations`). Each costs its full
     time in a vmapped batch: MJX's line search is a scan whose `cond` becomes a select."""
