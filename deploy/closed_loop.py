@@ -20,7 +20,7 @@ def mjx_episodes(params, scene: str, overrides: dict, n_episodes: int, seed: int
 
     if batched is None:
         env = mjx_env.make(scene, **overrides)
-        reset, step = jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step))
+        reset, step = jax.jit(jax.vmap(env.reset)), jax.jit(env.step_batch)
         width = n_episodes
     else:
         env, reset, step, width = batched

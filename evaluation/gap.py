@@ -136,7 +136,7 @@ def sim_curves(params, env_name: str, overrides: dict, runs: int, seed: int = 0,
 
     if batched is None:
         env = mjx_env.make(env_name, **overrides)
-        batched = (env, jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step)), runs)
+        batched = (env, jax.jit(jax.vmap(env.reset)), jax.jit(env.step_batch), runs)
     env, reset, step, width = batched
     act = jax.jit(lambda p, o: jnp.clip(networks.policy_mean(p, o), -1.0, 1.0))
     params = jax.tree_util.tree_map(jnp.asarray, params)

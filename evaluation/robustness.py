@@ -70,7 +70,7 @@ def make_batched(env_overrides: Mapping[str, Any] | None, width: int):
     import mjx_env
 
     env = mjx_env.make(ENV, **dict(DEFAULT_ENV_OVERRIDES if env_overrides is None else env_overrides))
-    return env, jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step)), width
+    return env, jax.jit(jax.vmap(env.reset)), jax.jit(env.step_batch), width
 
 
 def grid_episodes(params, pitch_m_per_rad: np.ndarray, friction_nm: np.ndarray, batched,
