@@ -132,8 +132,9 @@ def _quickstart(args: argparse.Namespace) -> int:
 
     try:
         quickstart.main(out=args.out, config=args.config, sets=args.set or [], pipeline_runs=args.pipeline_runs,
-                        gap_runs=args.gap_runs, force=args.force)
-    except (FileExistsError, SweepConfigError, quickstart.MissingDependencyError) as e:
+                        gap_runs=args.gap_runs, force=args.force, sweep=args.sweep)
+    except (FileExistsError, SweepConfigError, quickstart.MissingDependencyError,
+            quickstart.SweepFolderError) as e:
         print(f"bottlefarm quickstart: {e}", file=sys.stderr)
         return 2
     return 0
@@ -212,6 +213,8 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--pipeline-runs", type=int, default=None, help="full-task runs (default 2 CPU, 10 GPU)")
     q.add_argument("--gap-runs", type=int, default=None, help="gap runs per side (default 3 CPU, 10 GPU)")
     q.add_argument("--force", action="store_true", help="replace an earlier quickstart folder")
+    q.add_argument("--sweep", default=None, metavar="DIR",
+                   help="start from this trained sweep (e.g. a GPU study copied here) instead of training")
     q.set_defaults(func=_quickstart)
 
     gp = sub.add_parser("gap", add_help=False,

@@ -3,7 +3,8 @@
 train a sweep (configs/quick.yaml on a CPU, configs/paper.yaml where a GPU is seen) -> Fig. 10
 -> seed comparison -> deploy the best run to an SB3 zip -> full-task pipeline (Table 1, .rrd)
 -> sim-to-real gap (Fig. 11). Everything goes under one folder (default results/quickstart),
-which is never overwritten without --force.
+which is never overwritten without --force. `--sweep DIR` starts from a sweep trained before
+(e.g. `configs/paper.yaml` on a GPU machine, copied here) instead of training one.
 """
 
 from __future__ import annotations
@@ -28,6 +29,25 @@ class MissingDependencyError(RuntimeError):
     """A package a quickstart step needs is not installed."""
 
 
+class SweepFolderError(ValueError):
+    """`--sweep` names no finished sweep, or comes with options that only training takes."""
+
+
+def check_sweep_folder(folder: pathlib.Path) -> dict:
+    """The status of the finished sweep in `folder`; a SweepFolderError names what is wrong."""
+    status_path = folder / "status.json"
+    if not status_path.is_file() or not (folder / "config.yaml").is_file():
+        raise SweepFolderError(f"--sweep {folder}: no status.json and config.yaml there, so no "
+                               f"sweep (`bottlefarm train --out {folder}` writes one)")
+    status = json.loads(status_path.read_text())
+    if not status.get("done"):
+        raise SweepFolderError(
+            f"--sweep {folder}: the sweep is not finished ({status.get('updates_done')} of "
+            f"{status.get('n_updates')} updates); `bottlefarm train --config "
+            f"{folder / 'config.yaml'} --out {folder} --resume` finishes it")
+    return status
+
+
 def check_dependencies() -> None:
     missing = [f"{mod} (for {use})" for mod, use in STEP_MODULES.items()
                if importlib.util.find_spec(mod) is None]
@@ -44,9 +64,15 @@ def _gpu_present() -> bool:
 
 
 def main(out: str = "results/quickstart", config: str | None = None, sets: list[str] | None = None,
-         pipeline_runs: int | None = None, gap_runs: int | None = None, force: bool = False) -> dict:
+         pipeline_runs: int | None = None, gap_runs: int | None = None, force: bool = False,
+         sweep: str | None = None) -> dict:
     prepare_jax()
     check_dependencies()
+    if sweep is not None:
+        if config is not None or sets:
+            raise SweepFolderError("--sweep takes a trained sweep: --config and --set only "
+                                   "apply to the training it skips")
+        trained = check_sweep_folder(pathlib.Path(sweep))
     root = pathlib.Path(out)
     if root.exists() and any(root.iterdir()):
         if not force:
@@ -54,7 +80,10 @@ def main(out: str = "results/quickstart", config: str | None = None, sets: list[
         shutil.rmtree(root)
     root.mkdir(parents=True, exist_ok=True)
     gpu = _gpu_present()
-    config = config or ("configs/paper.yaml" if gpu else "configs/quick.yaml")
+    if sweep is None:
+        config = config or ("configs/paper.yaml" if gpu else "configs/quick.yaml")
+    else:
+        config = str(pathlib.Path(sweep) / "config.yaml")
     pipeline_runs = pipeline_runs or (10 if gpu else 2)
     gap_runs = gap_runs or (10 if gpu else 3)
     t0 = time.perf_counter()
@@ -70,19 +99,26 @@ def main(out: str = "results/quickstart", config: str | None = None, sets: list[
     from train.loop import run_sweep
     from train.sweep import load_sweep
 
-    cfg = load_sweep(config, [*(sets or []), f"out={root / 'sweep'}"])
-    status = step(f"train {cfg.n_runs} runs x {cfg.total_timesteps} steps ({config})", lambda: run_sweep(cfg))
+    if sweep is None:
+        folder = root / "sweep"
+        cfg = load_sweep(config, [*(sets or []), f"out={folder}"])
+        status = step(f"train {cfg.n_runs} runs x {cfg.total_timesteps} steps ({config})",
+                      lambda: run_sweep(cfg))
+    else:
+        folder = pathlib.Path(sweep)
+        cfg, status = load_sweep(config), trained
+        print(f"\n== trained before: {cfg.n_runs} runs x {cfg.total_timesteps} steps ({folder}) ==")
 
     from train import plots
 
-    fig10 = step("Fig. 10", lambda: plots.fig10([root / "sweep"], out=root / "fig10.png"))
-    text, compare_paths = step("compare seeds", lambda: plots.compare([root / "sweep"], out=root / "compare.png"))
+    fig10 = step("Fig. 10", lambda: plots.fig10([folder], out=root / "fig10.png"))
+    text, compare_paths = step("compare seeds", lambda: plots.compare([folder], out=root / "compare.png"))
     print(text)
 
     from deploy import export
 
     zip_path = root / "policy.zip"
-    deployed = step("deploy the best run to SB3", lambda: export.deploy_run(root / "sweep", zip_path))
+    deployed = step("deploy the best run to SB3", lambda: export.deploy_run(folder, zip_path))
 
     from pipeline import run as pipeline_run
 
@@ -94,13 +130,14 @@ def main(out: str = "results/quickstart", config: str | None = None, sets: list[
     gap_result = step(f"sim-to-real gap x {gap_runs}", lambda: gap.run_gap(zip_path, runs=gap_runs, out_dir=root / "gap"))
 
     summary = {
-        "device": "gpu" if gpu else "cpu", "config": config, "wall_s": time.perf_counter() - t0, "step_s": times,
+        "device": "gpu" if gpu else "cpu", "config": config, "trained_here": sweep is None,
+        "wall_s": time.perf_counter() - t0, "step_s": times,
         "train": {"runs": cfg.n_runs, "failed_runs": status.get("failed_runs", []),
                   "ep_rew_mean_last": status.get("ep_rew_mean_last")},
         "deployed_run": deployed["run"], "pipeline_successes": f"{table['successes']}/{table['runs']}",
         "gap_rmse_rad": gap_result.get("rmse_rad"),
         "artifacts": {
-            "sweep": str(root / "sweep"), "fig10": [str(p) for p in fig10], "compare": [str(p) for p in compare_paths],
+            "sweep": str(folder), "fig10": [str(p) for p in fig10], "compare": [str(p) for p in compare_paths],
             "policy": str(zip_path), "table1": str(root / "pipeline" / "table1.md"),
             "rrd": str(root / "pipeline" / "run_00.rrd"), "fig11": str(root / "gap" / "fig11.png"),
             "gap": str(root / "gap" / "gap.json"),
@@ -109,7 +146,9 @@ def main(out: str = "results/quickstart", config: str | None = None, sets: list[
     (root / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
     print("\n== summary ==")
     print(f"device {summary['device']}, {config}, {summary['wall_s'] / 60:.1f} min")
-    print(f"trained {cfg.n_runs} runs (failed: {summary['train']['failed_runs'] or 'none'}); deployed run {deployed['run']}")
+    verb = "trained" if sweep is None else "took the trained sweep of"
+    failed = summary["train"]["failed_runs"] or "none"
+    print(f"{verb} {cfg.n_runs} runs (failed: {failed}); deployed run {deployed['run']}")
     print(f"full task: {summary['pipeline_successes']} successes (Table 1 in {summary['artifacts']['table1']})")
     for k, v in summary["artifacts"].items():
         print(f"  {k:8s} {v}")

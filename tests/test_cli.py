@@ -97,6 +97,21 @@ def test_quickstart_names_a_missing_package_before_training(tmp_path, capsys, mo
     assert not out.exists()  # failed before the sweep folder or any compile
 
 
+def test_quickstart_refuses_a_folder_that_holds_no_finished_sweep(tmp_path, capsys):
+    out = tmp_path / "qs"
+    assert cli.main(["quickstart", "--sweep", str(tmp_path / "nothing"), "--out", str(out)]) == 2
+    assert "no status.json and config.yaml there" in capsys.readouterr().err
+    half = tmp_path / "half"
+    half.mkdir()
+    (half / "config.yaml").write_text("name: half\n")
+    (half / "status.json").write_text('{"done": false, "updates_done": 4, "n_updates": 12}')
+    assert cli.main(["quickstart", "--sweep", str(half), "--out", str(out)]) == 2
+    assert "not finished (4 of 12 updates)" in capsys.readouterr().err
+    assert cli.main(["quickstart", "--sweep", str(half), "--set", "n_runs=2", "--out", str(out)]) == 2
+    assert "--config and --set only apply to the training it skips" in capsys.readouterr().err
+    assert not out.exists()
+
+
 def test_parse_sets_reads_yaml_values_and_names_the_option():
     import pytest
 

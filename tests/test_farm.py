@@ -69,6 +69,21 @@ def test_vmapped_training_improves_reward(sweeps):
     assert best["ep_rew_mean"] >= reward[2, 1::2].max() - 1e-4  # best over chunk ends
 
 
+def test_quickstart_takes_a_trained_sweep(sweeps, tmp_path):
+    """`quickstart --sweep` skips training and runs the rest of the chain on that sweep."""
+    out = tmp_path / "qs"
+    argv = ["quickstart", "--sweep", str(sweeps["a"]), "--out", str(out),
+            "--pipeline-runs", "1", "--gap-runs", "2"]
+    assert cli.main(argv) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["trained_here"] is False and summary["artifacts"]["sweep"] == str(sweeps["a"])
+    assert summary["train"]["runs"] == 4 and summary["deployed_run"] in range(4)
+    assert not (out / "sweep").exists()
+    for artifact in ("fig10", "compare", "policy", "table1", "fig11"):
+        paths = summary["artifacts"][artifact]
+        assert all(pathlib.Path(p).stat().st_size > 0 for p in (paths if isinstance(paths, list) else [paths]))
+
+
 def test_diverged_run_is_isolated(sweeps):
     """Run 3 goes non-finite in update 1: marked failed and frozen; runs 0-2 are untouched."""
     rows_a, rows_b = rows(sweeps["a"]), rows(sweeps["b"])
