@@ -225,9 +225,9 @@ class UnscrewEnv(Env):
 
     def step_batch(self, state: State, action: jax.Array) -> State:
         """`jax.vmap(self.step)(state, action)` for states and actions with a leading world
-        axis, traced with the physics substeps' loop outside the vmap: a loop traced under a
-        vmap is traced once per world and then batched (JAX replays its body), so this traces
-        MJX's step once instead of twice (the same program; bit-identical, tested)."""
+        axis, traced with the physics substeps' loop outside the vmap: a loop under a vmap is
+        first traced for one world, then batched by replaying its body, so this traces MJX's
+        step once instead of twice (the same program; bit-identical, tested)."""
         return self._step(state, action, batched=True)
 
     def _step(self, state: State, action: jax.Array, batched: bool) -> State:
