@@ -20,7 +20,7 @@ python3 -m compileall -q -j 0 "$PWD/.site" assets bottlefarm deploy evaluation m
 export PYTHONPATH="$PWD/.site:$PWD" BOTTLEFARM_ROBOT_DATA="$PWD/.robotdata" PYTHONUNBUFFERED=1
 export MUJOCO_GL="${MUJOCO_GL:-glfw}"  # no EGL loaders there; the MJX work renders nothing
 export OUT="${OUT:-$PWD/results/gpu}"
-mkdir -p "$OUT"
+mkdir -p "$OUT" && OUT="$(cd "$OUT" && pwd)"  # absolute: some calls run commands from subfolders
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
 # mujoco.mjx's own import lines about its optional Warp backend, dropped from the calls' output.
 nowarp() { grep -v "import warp\|import mujoco_warp"; }
