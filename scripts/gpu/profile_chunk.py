@@ -51,7 +51,7 @@ def piece(name, fn, *args, repeat=5):
 
 flat = jax.tree_util.tree_map(lambda x: x.reshape((S * E,) + x.shape[2:]), state.env_state)
 actions = jnp.zeros((S * E, farm.env.action_size), jnp.float32)
-piece("env_step", jax.vmap(farm.env.step), flat, actions)
+piece("env_step", rollout.batch_step(farm.env), flat, actions)
 
 step_envs = rollout.flat_runs_step(farm.env)
 
