@@ -57,7 +57,7 @@ MESH_AXIS = "runs"
 
 HOST_COMPILER_OPTIONS = {"xla_backend_optimization_level": 1}
 """XLA options of the programs compiled for a CPU: the init (always on the host CPU) and, on a
-machine without an accelerator, the chunk. LLVM at -O1 instead of XLA's -O3: on the 2-core CPU
+machine without an accelerator, `collect` and `learn`. LLVM at -O1 instead of XLA's -O3: on the 2-core CPU
 the init program of `paper_kinematic.yaml` compiles in 3.2 s instead of 6.6 s and runs as fast
 (0.36 s); `quick.yaml`'s chunk compiles in 8.7 s instead of 10.1 s and trains in 8.2 s instead
 of 7.7 s (29.5 -> 23.0 s cold in all, since both compiles share the two cores)."""
@@ -197,13 +197,10 @@ class Farm:
 
     def compile(self) -> float:
         """Compile `collect` and `learn` (once per farm, from its shapes: they serve every
-        chunk length), or wait for `start_compile`'s; the seconds this call took."""
+        chunk length) through `start_compile` if nothing started them, and wait for them; the
+        seconds this call took."""
         t0 = time.perf_counter()
-        if not self.compiled:
-            options = self.chunk_options()
-            collect = self.lower_collect()
-            self.compiled["collect"] = collect.compile(options)
-            self.compiled["learn"] = self.lower_learn(collect).compile(options)
+        self.start_compile()
         for name, pending in list(self.compiled.items()):
             if isinstance(pending, cf.Future):
                 self.compiled[name] = pending.result()

@@ -125,7 +125,7 @@ def flat_runs_step(env: Any) -> Any:
     def unbatched(state, action):
         def refuse():
             raise RuntimeError("rollout.flat_runs_step ran outside the farm's runs vmap; "
-                               "use jax.vmap(env.step) there")
+                               "use rollout.batch_step(env) there")
 
         jax.debug.callback(refuse)
         return state
