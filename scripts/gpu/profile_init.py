@@ -1,8 +1,9 @@
 """Where a farm's start-up goes, step by step and without the compile thread (run from the repo
 root: `python3 scripts/gpu/profile_init.py configs/paper_kinematic.yaml`): jax backend, env build,
 per-run inputs, the init program's trace, compile and run, the host round trip, then the
-traces and compiles of the update's two programs (`collect`, `learn`), one after the other. On this 2-core CPU (paper_kinematic, session 5): init trace 0.7 s, compile
-6.0 s; chunk trace 7.7 s, compile 24.2 s."""
+traces and compiles of the update's two programs (`collect`, `learn`), one after the other. On
+this 2-core CPU (paper_kinematic, session 5, then one chunk program): init trace 0.7 s,
+compile 6.0 s; chunk trace 7.7 s, compile 24.2 s."""
 import sys
 import time
 from mjx_env import xla
