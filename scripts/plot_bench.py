@@ -18,19 +18,24 @@ import matplotlib.pyplot as plt  # noqa: E402
 BENCH = pathlib.Path("results/bench")
 PANELS = [  # title, target s, [(label, farm JSON)], JSON with the SB3 baseline
     ("DR study, unscrew_thread (configs/paper.yaml)", 90.0,
-     [("farm, H100, session 6, cold", "farm_h100_s6_cold.json"),
-      ("farm, H100, session 6, cold, LLVM -O1", "farm_h100_s6_cold_o1.json"),
-      ("farm, H100, session 6, compile cache warm", "farm_h100_s6_warm.json"),
-      ("farm, H100, session 5, cold", "farm_h100_s5_cold.json")], "farm.json"),
+     [("farm, H100, session 8, cold", "farm.json"),
+      ("farm, H100, session 8, cold, the call's 2nd process", "farm_h100_s8_cold_2.json"),
+      ("farm, H100, session-6 code in the same call, cold", "farm_h100_s8_cold_base.json"),
+      ("farm, H100, session 6, cold", "farm_h100_s6_cold.json"),
+      ("farm, H100, session 6, compile cache warm", "farm_h100_s6_warm.json")], "farm.json"),
     ("no-DR study, unscrew (paper_kinematic / paper_no_dr)", 30.0,
-     [("farm, H100, session 6, kinematic, cold", "farm_h100_s6_kinematic.json"),
-      ("farm, H200, session 5, kinematic, cold", "farm_h200_s5_kinematic.json"),
-      ("farm, H100, session 5, dynamics, cold", "farm_h100_s5_no_dr.json")], "farm_h200_s5_kinematic.json"),
+     [("farm, H100, session 8, kinematic, cold", "farm_h100_s8_kinematic_cold.json"),
+      ("farm, H100, session-6 code in the same call, kinematic, cold",
+       "farm_h100_s8_kinematic_cold_base.json"),
+      ("farm, H100, session 8, arm dynamics, cold", "farm_h100_s8_no_dr_cold.json")],
+     "farm_h100_s8_kinematic_cold.json"),
 ]
 
 
 def main() -> None:
-    fig, axes = plt.subplots(len(PANELS), 1, figsize=(9, 2.6 * len(PANELS)), squeeze=False)
+    bars = [len(farms) + 2 for _, _, farms, _ in PANELS]  # + the two SB3 bars
+    fig, axes = plt.subplots(len(PANELS), 1, figsize=(9, 0.2 + 0.55 * sum(bars) + 0.6 * len(PANELS)),
+                             squeeze=False, gridspec_kw={"height_ratios": bars})
     for ax, (title, target, farms, sb3_json) in zip(axes[:, 0], PANELS):
         labels, total, notes, colors = [], [], [], []
         for label, name in farms:
