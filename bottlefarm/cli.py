@@ -97,6 +97,10 @@ def _deploy(args: argparse.Namespace) -> int:
     print(f"run {info['run']} of {info['sweep']} -> {info['out']} ({args.format}); max |JAX - torch| on "
           f"{d['n_observations']} observations: action {d['action']:.2e}, value {d['value']:.2e}, "
           f"log_std {d['log_std']:.2e}")
+    if "onnx_max_abs_diff" in info:
+        o = info["onnx_max_abs_diff"]
+        print(f"{info['out']} checked with onnxruntime: max |ONNX - torch| action "
+              f"{o['action']:.2e}, value {o['value']:.2e}")
     return 0
 
 

@@ -139,8 +139,10 @@ def main(out: str = "results/quickstart", config: str | None = None, sets: list[
         "artifacts": {
             "sweep": str(folder), "fig10": [str(p) for p in fig10], "compare": [str(p) for p in compare_paths],
             "policy": str(zip_path), "table1": str(root / "pipeline" / "table1.md"),
-            "rrd": str(root / "pipeline" / "run_00.rrd"), "fig11": str(root / "gap" / "fig11.png"),
-            "gap": str(root / "gap" / "gap.json"),
+            "table1_json": str(root / "pipeline" / "table1.json"),
+            "rrd": [str(p) for p in sorted((root / "pipeline").glob("run_*.rrd"))],
+            "fig11": str(root / "gap" / "fig11.png"), "gap": str(root / "gap" / "gap.json"),
+            "summary": str(root / "summary.json"),
         },
     }
     (root / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
@@ -151,5 +153,5 @@ def main(out: str = "results/quickstart", config: str | None = None, sets: list[
     print(f"{verb} {cfg.n_runs} runs (failed: {failed}); deployed run {deployed['run']}")
     print(f"full task: {summary['pipeline_successes']} successes (Table 1 in {summary['artifacts']['table1']})")
     for k, v in summary["artifacts"].items():
-        print(f"  {k:8s} {v}")
+        print(f"  {k:11s} {', '.join(v) if isinstance(v, list) else v}")
     return summary

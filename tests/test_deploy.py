@@ -149,6 +149,16 @@ def test_onnx_export_matches(sweep, tmp_path):
     assert onnx_export.load_metadata(tmp_path / "policy.onnx")["run"] == 1
 
 
+def test_deploy_cli_reports_the_onnx_check(sweep, tmp_path, capsys):
+    """`bottlefarm deploy --format onnx` says the file itself was checked, not only torch."""
+    from bottlefarm import cli
+
+    assert cli.main(["deploy", str(sweep), "--run", "1", "--format", "onnx",
+                     "--out", str(tmp_path / "p.onnx")]) == 0
+    printed = capsys.readouterr().out
+    assert "max |JAX - torch|" in printed and "checked with onnxruntime: max |ONNX - torch|" in printed
+
+
 def test_closed_loop_cpu_twin_at_least_mjx(deployed, sweep, kin_env):
     from stable_baselines3 import PPO
 

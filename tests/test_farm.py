@@ -79,7 +79,9 @@ def test_quickstart_takes_a_trained_sweep(sweeps, tmp_path):
     assert summary["trained_here"] is False and summary["artifacts"]["sweep"] == str(sweeps["a"])
     assert summary["train"]["runs"] == 4 and summary["deployed_run"] in range(4)
     assert not (out / "sweep").exists()
-    for artifact in ("fig10", "compare", "policy", "table1", "fig11"):
+    assert [pathlib.Path(p).name for p in summary["artifacts"]["rrd"]] == ["run_00.rrd"]
+    for artifact in ("fig10", "compare", "policy", "table1", "table1_json", "rrd", "fig11", "gap",
+                     "summary"):
         paths = summary["artifacts"][artifact]
         assert all(pathlib.Path(p).stat().st_size > 0 for p in (paths if isinstance(paths, list) else [paths]))
 
