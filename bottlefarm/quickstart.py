@@ -153,5 +153,7 @@ def main(out: str = "results/quickstart", config: str | None = None, sets: list[
     print(f"{verb} {cfg.n_runs} runs (failed: {failed}); deployed run {deployed['run']}")
     print(f"full task: {summary['pipeline_successes']} successes (Table 1 in {summary['artifacts']['table1']})")
     for k, v in summary["artifacts"].items():
-        print(f"  {k:11s} {', '.join(v) if isinstance(v, list) else v}")
+        if isinstance(v, list):
+            v = f"{v[0]} ... {v[-1]} ({len(v)} files)" if len(v) > 3 else ", ".join(v)
+        print(f"  {k:11s} {v}")
     return summary
