@@ -294,8 +294,11 @@ def build_farm(cfg: SweepConfig, env: Any = None,
         init_fn=jax.jit(jax.vmap(train.init)),
         collect_fn=jax.jit(jax.vmap(train.collect), out_shardings=sharding,
                            donate_argnums=(0,) if donate else ()),
+        # Only the state is donated: no output has the rollout's shapes, so XLA could not reuse
+        # its buffers (donating it too made jax warn "Some donated buffers were not usable" on
+        # every GPU run).
         learn_fn=jax.jit(make_learn(train.learn_update), out_shardings=sharding,
-                         donate_argnums=(0, 1) if donate else ()),
+                         donate_argnums=(0,) if donate else ()),
         stack_fn=jax.jit(stack_updates, out_shardings=sharding),
     )
     _CACHE[key] = farm
