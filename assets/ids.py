@@ -7,7 +7,7 @@ import dataclasses
 import mujoco
 import numpy as np
 
-from assets import constants as C
+from bottlefarm.assets import constants as C
 
 
 @dataclasses.dataclass(frozen=True)

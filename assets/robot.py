@@ -17,8 +17,8 @@ from __future__ import annotations
 import numpy as np
 import mujoco
 
-from assets import constants as C
-from assets import urdf
+from bottlefarm.assets import constants as C
+from bottlefarm.assets import urdf
 
 # Position-servo gains (kp N*m/rad or N/m, dampratio) per joint group; with gravity
 # compensation on, these track to well under a millimetre at the grasp frame in steady state.

@@ -20,8 +20,8 @@ import functools
 import mujoco
 import numpy as np
 
-from assets import constants as C
-from assets import robot
+from bottlefarm.assets import constants as C
+from bottlefarm.assets import robot
 
 SCENES = ("unscrew", "unscrew_thread", "full_task")
 

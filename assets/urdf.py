@@ -24,7 +24,7 @@ import subprocess
 import sys
 import xml.etree.ElementTree as ET
 
-from assets import constants as C
+from bottlefarm.assets import constants as C
 
 _ROBOT_SUBDIR = "example-robot-data/robots/tiago_description"
 _DROP_PREFIXES = ("hand_", "wheel_", "caster_", "suspension_")

@@ -9,7 +9,7 @@ import sys
 
 
 def _sweep_config(args: argparse.Namespace):
-    from train.sweep import load_sweep
+    from bottlefarm.train.sweep import load_sweep
 
     sets = list(args.set or [])
     if getattr(args, "out", None):
@@ -18,7 +18,7 @@ def _sweep_config(args: argparse.Namespace):
 
 
 def _train(args: argparse.Namespace) -> int:
-    from train.sweep import SweepConfigError
+    from bottlefarm.train.sweep import SweepConfigError
 
     try:
         cfg = _sweep_config(args)
@@ -30,12 +30,12 @@ def _train(args: argparse.Namespace) -> int:
 
         jax.distributed.initialize()
     if args.trainer == "brax":
-        from train import brax_ppo
+        from bottlefarm.train import brax_ppo
 
         result = brax_ppo.train_sweep(cfg)
         print(json.dumps(result, indent=2))
         return 0
-    from train.loop import ResumeError, run_sweep
+    from bottlefarm.train.loop import ResumeError, run_sweep
 
     try:
         status = run_sweep(cfg, resume=args.resume, show_progress=not args.no_progress)
@@ -47,7 +47,7 @@ def _train(args: argparse.Namespace) -> int:
 
 
 def _plot(args: argparse.Namespace) -> int:
-    from train import plots
+    from bottlefarm.train import plots
 
     try:
         paths = plots.fig10(args.sweeps, out=args.out)
@@ -59,7 +59,7 @@ def _plot(args: argparse.Namespace) -> int:
 
 
 def _compare(args: argparse.Namespace) -> int:
-    from train import plots
+    from bottlefarm.train import plots
 
     try:
         text, paths = plots.compare(args.sweeps, out=args.out, converge_tol=args.converge_tol)
@@ -72,7 +72,7 @@ def _compare(args: argparse.Namespace) -> int:
 
 
 def _deploy(args: argparse.Namespace) -> int:
-    from deploy import convert, export
+    from bottlefarm.deploy import convert, export
 
     try:
         if args.import_zip:
@@ -105,7 +105,7 @@ def _deploy(args: argparse.Namespace) -> int:
 
 
 def _pipeline(args: argparse.Namespace) -> int:
-    from pipeline import run
+    from bottlefarm.pipeline import run
 
     try:
         cfg = run.PipelineConfig(runs=args.runs, seed=args.seed, out_dir=args.out, rrd=not args.no_rrd,
@@ -122,17 +122,17 @@ def _gap(args: argparse.Namespace) -> int:
     rest = list(args.rest)
     if "--grid" in rest:
         rest.remove("--grid")
-        from evaluation import robustness
+        from bottlefarm.evaluation import robustness
 
         return robustness.main(rest)
-    from evaluation import gap
+    from bottlefarm.evaluation import gap
 
     return gap.main(rest)
 
 
 def _quickstart(args: argparse.Namespace) -> int:
     from bottlefarm import quickstart
-    from train.sweep import SweepConfigError
+    from bottlefarm.train.sweep import SweepConfigError
 
     try:
         quickstart.main(out=args.out, config=args.config, sets=args.set or [], pipeline_runs=args.pipeline_runs,
@@ -146,8 +146,8 @@ def _quickstart(args: argparse.Namespace) -> int:
 
 def _bench(args: argparse.Namespace) -> int:
     if args.what == "farm":
-        from bottlefarm import bench_farm
-        from train.sweep import SweepConfigError
+        from bottlefarm.bench import farm as bench_farm
+        from bottlefarm.train.sweep import SweepConfigError
 
         try:
             bench_farm.main(config=args.config, sets=args.set or [], runs=args.runs,
@@ -159,7 +159,7 @@ def _bench(args: argparse.Namespace) -> int:
             return 2
         return 0
     if args.what == "env":
-        from bottlefarm import bench_env
+        from bottlefarm.bench import env as bench_env
 
         try:
             overrides = _task_sets(args.set or [])
@@ -176,7 +176,7 @@ def _bench(args: argparse.Namespace) -> int:
 
 def _task_sets(sets: list[str]) -> dict:
     """`KEY=VALUE` strings -> task-config overrides (values parsed as YAML)."""
-    from bottlefarm.keyvalue import parse_sets
+    from bottlefarm.train.keyvalue import parse_sets
 
     return parse_sets(sets, "set")
 
@@ -295,7 +295,7 @@ def enable_compile_cache() -> str | None:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
-    from mjx_env.xla import prepare_jax
+    from bottlefarm.mjx_env.xla import prepare_jax
 
     prepare_jax()  # MUJOCO_GL=egl; XLA flags only if JAX is not imported yet
     if "jax" not in sys.modules:  # in-process callers (tests) keep their own JAX config

@@ -15,7 +15,7 @@ import pathlib
 import shutil
 import time
 
-from mjx_env.xla import prepare_jax
+from bottlefarm.mjx_env.xla import prepare_jax
 
 
 # What the steps after training import, found (not imported: OMPL 1.7 must stay out of this
@@ -96,8 +96,8 @@ def main(out: str = "results/quickstart", config: str | None = None, sets: list[
         times[name] = time.perf_counter() - s
         return result
 
-    from train.loop import run_sweep
-    from train.sweep import load_sweep
+    from bottlefarm.train.loop import run_sweep
+    from bottlefarm.train.sweep import load_sweep
 
     if sweep is None:
         folder = root / "sweep"
@@ -109,23 +109,23 @@ def main(out: str = "results/quickstart", config: str | None = None, sets: list[
         cfg, status = load_sweep(config), trained
         print(f"\n== trained before: {cfg.n_runs} runs x {cfg.total_timesteps} steps ({folder}) ==")
 
-    from train import plots
+    from bottlefarm.train import plots
 
     fig10 = step("Fig. 10", lambda: plots.fig10([folder], out=root / "fig10.png"))
     text, compare_paths = step("compare seeds", lambda: plots.compare([folder], out=root / "compare.png"))
     print(text)
 
-    from deploy import export
+    from bottlefarm.deploy import export
 
     zip_path = root / "policy.zip"
     deployed = step("deploy the best run to SB3", lambda: export.deploy_run(folder, zip_path))
 
-    from pipeline import run as pipeline_run
+    from bottlefarm.pipeline import run as pipeline_run
 
     table = step(f"full-task pipeline x {pipeline_runs}", lambda: pipeline_run.run_pipeline(
         str(zip_path), pipeline_run.PipelineConfig(runs=pipeline_runs, out_dir=str(root / "pipeline"))))
 
-    from evaluation import gap
+    from bottlefarm.evaluation import gap
 
     gap_result = step(f"sim-to-real gap x {gap_runs}", lambda: gap.run_gap(zip_path, runs=gap_runs, out_dir=root / "gap"))
 

@@ -14,9 +14,9 @@ def mjx_episodes(params, scene: str, overrides: dict, n_episodes: int, seed: int
     import jax
     import jax.numpy as jnp
 
-    import mjx_env
-    from mjx_env import episodes
-    from train import networks
+    from bottlefarm import mjx_env
+    from bottlefarm.mjx_env import episodes
+    from bottlefarm.train import networks
 
     if batched is None:
         env = mjx_env.make(scene, **overrides)
@@ -39,7 +39,7 @@ def mjx_episodes(params, scene: str, overrides: dict, n_episodes: int, seed: int
 
 def cpu_episodes(model, scene: str, overrides: dict, pitch, friction):
     """SB3 `predict(deterministic=True)` on the Gymnasium twin for the given world draws."""
-    import mjx_env
+    from bottlefarm import mjx_env
 
     env = mjx_env.make_gym(scene, **overrides)
     succ = []

@@ -18,7 +18,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from mjx_env import task
+from bottlefarm.mjx_env import task
 
 METADATA_MEMBER = "bottlefarm_metadata.json"
 
@@ -84,7 +84,7 @@ def check_state_dict(state_dict: dict[str, np.ndarray], net: dict[str, Any], sou
 
 def load_farm_checkpoint(folder: pathlib.Path, stem: str = "params") -> tuple[dict, dict, pathlib.Path]:
     """(SB3 state dict as NumPy, metadata, npz path) of one farm run checkpoint."""
-    from train import networks
+    from bottlefarm.train import networks
 
     folder = pathlib.Path(folder)
     npz, meta_path = folder / f"{stem}.npz", folder / f"{stem}.json"

@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from deploy import convert, verify
+from bottlefarm.deploy import convert, verify
 
 N_VERIFY = 10_000
 
@@ -48,8 +48,8 @@ def select_run(sweep_dir: pathlib.Path, run: int | None) -> tuple[int, pathlib.P
 
 def observation_box(scene: str, overrides: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
     """Range of the task's observations: rotations in [-1, 1], positions +-0.2 m of the reset pose."""
-    import mjx_env
-    from mjx_env import task
+    from bottlefarm import mjx_env
+    from bottlefarm.mjx_env import task
 
     obs0, _ = mjx_env.make_gym(scene, **overrides).reset(seed=0)
     R_l, p_l, R_r, p_r = task.split_observation(obs0)
@@ -60,7 +60,7 @@ def observation_box(scene: str, overrides: dict[str, Any]) -> tuple[np.ndarray, 
 
 def verify_sb3(model, state_dict, meta, n: int = N_VERIFY, with_rollouts: bool = True) -> dict[str, float]:
     """Max |JAX - torch| of action, value and log_std on random and rollout observations."""
-    from train import networks
+    from bottlefarm.train import networks
 
     net = meta["network"]
     params = networks.from_sb3_state_dict(state_dict)
@@ -106,7 +106,7 @@ def deploy_run(sweep_dir: str | pathlib.Path, out: str | pathlib.Path, run: int 
     if fmt == "sb3":
         convert.write_zip(model, out, metadata)
     elif fmt == "onnx":
-        from deploy import onnx_export
+        from bottlefarm.deploy import onnx_export
 
         onnx_export.export(model, out, metadata)
     else:
@@ -117,7 +117,7 @@ def deploy_run(sweep_dir: str | pathlib.Path, out: str | pathlib.Path, run: int 
 def import_zip(zip_path: str | pathlib.Path, out_dir: str | pathlib.Path, env: str | None = None,
                env_overrides: dict[str, Any] | None = None) -> pathlib.Path:
     """SB3 PPO zip (same architecture) -> farm checkpoint folder `out_dir/checkpoints/run_000`."""
-    from train import networks, results
+    from bottlefarm.train import networks, results
 
     zip_path = pathlib.Path(zip_path)
     model, net, sd, source = convert.load_sb3_zip(zip_path)

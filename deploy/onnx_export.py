@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from deploy import verify
+from bottlefarm.deploy import verify
 
 
 def _module(model):

@@ -16,7 +16,7 @@ def sample_observations(n: int, low: np.ndarray, high: np.ndarray, seed: int = 0
 
 def rollout_observations(policy_fn, scene: str, overrides: dict, episodes: int = 3, seed: int = 0) -> np.ndarray:
     """Observations recorded on the CPU twin while `policy_fn(obs[B, O]) -> actions` drives it."""
-    import mjx_env
+    from bottlefarm import mjx_env
 
     env = mjx_env.make_gym(scene, **overrides)
     out = []
@@ -33,7 +33,7 @@ def rollout_observations(policy_fn, scene: str, overrides: dict, episodes: int =
 def jax_outputs(params, obs: np.ndarray, low: float, high: float) -> dict[str, np.ndarray]:
     import jax.numpy as jnp
 
-    from train import networks
+    from bottlefarm.train import networks
 
     p = {k: v for k, v in params.items()}
     mean = np.asarray(networks.policy_mean(p, jnp.asarray(obs)))

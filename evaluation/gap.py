@@ -39,8 +39,8 @@ from typing import Any
 
 import numpy as np
 
-from evaluation import policies
-from evaluation.realism import RealismConfig, RealWorld
+from bottlefarm.evaluation import policies
+from bottlefarm.evaluation.realism import RealismConfig, RealWorld
 
 GOAL_RAD = math.pi
 DEFAULT_RUNS = 5
@@ -130,9 +130,9 @@ def sim_curves(params, env_name: str, overrides: dict, runs: int, seed: int = 0,
     import jax
     import jax.numpy as jnp
 
-    import mjx_env
-    from mjx_env import episodes
-    from train import networks
+    from bottlefarm import mjx_env
+    from bottlefarm.mjx_env import episodes
+    from bottlefarm.train import networks
 
     if batched is None:
         env = mjx_env.make(env_name, **overrides)
@@ -166,8 +166,8 @@ def real_curves(model, runs: int, realism: RealismConfig, seed: int = 0,
     """
     import mujoco
 
-    from assets import scenes
-    from pipeline import grasp, unscrew
+    from bottlefarm.assets import scenes
+    from bottlefarm.pipeline import grasp, unscrew
 
     cfg = unscrew.UnscrewConfig() if time_limit_s is None else unscrew.UnscrewConfig(time_limit_s=time_limit_s)
     base = scenes.load("full_task")
@@ -247,7 +247,7 @@ def run_gap(policy: str | pathlib.Path | policies.LoadedPolicy, runs: int = DEFA
     if sim_batched is not None:
         env_name, overrides, env_cfg = sim_batched[0].scene, None, sim_batched[0].cfg
     else:
-        from mjx_env import task
+        from bottlefarm.mjx_env import task
 
         env_cfg = task.make_task_config(**overrides)
     limit = real_time_limit_s if real_time_limit_s is not None else env_cfg.max_episode_steps * env_cfg.control_dt_s
@@ -277,7 +277,7 @@ def run_gap(policy: str | pathlib.Path | policies.LoadedPolicy, runs: int = DEFA
 
 
 def _parse_sets(items: Sequence[str], what: str) -> dict[str, Any]:
-    from bottlefarm.keyvalue import parse_sets
+    from bottlefarm.train.keyvalue import parse_sets
 
     return parse_sets(items, what)
 
@@ -309,7 +309,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as e:
         print(f"bottlefarm gap: {e}", file=sys.stderr)
         return 2
-    from deploy.convert import CheckpointError
+    from bottlefarm.deploy.convert import CheckpointError
 
     try:
         res = run_gap(args.policy, args.runs, args.out, realism, seed=args.seed, sim_env=args.sim_env,

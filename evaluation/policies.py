@@ -8,7 +8,7 @@ import dataclasses
 import pathlib
 from typing import Any
 
-from mjx_env.xla import prepare_jax
+from bottlefarm.mjx_env.xla import prepare_jax
 
 DEFAULT_ENV = "unscrew"
 
@@ -27,7 +27,7 @@ class LoadedPolicy:
 def load_policy(path: str | pathlib.Path) -> LoadedPolicy:
     """Load a farm checkpoint folder, a sweep folder (best run) or an SB3 zip into both forms."""
     prepare_jax()  # loading imports jax (train.networks)
-    from deploy import convert
+    from bottlefarm.deploy import convert
 
     path = pathlib.Path(path)
     if path.is_file() and path.suffix == ".zip":
@@ -35,7 +35,7 @@ def load_policy(path: str | pathlib.Path) -> LoadedPolicy:
     if path.is_dir():
         folder, run = path, None
         if (path / "checkpoints").is_dir():
-            from deploy import export
+            from bottlefarm.deploy import export
 
             run, folder = export.select_run(path, None)
         if (folder / "params.npz").is_file():
@@ -46,8 +46,8 @@ def load_policy(path: str | pathlib.Path) -> LoadedPolicy:
 
 
 def _from_zip(path: pathlib.Path) -> LoadedPolicy:
-    from deploy import convert
-    from train import networks
+    from bottlefarm.deploy import convert
+    from bottlefarm.train import networks
 
     model, _, sd, meta = convert.load_sb3_zip(path)
     return LoadedPolicy(
@@ -59,8 +59,8 @@ def _from_zip(path: pathlib.Path) -> LoadedPolicy:
 
 
 def _from_checkpoint(folder: pathlib.Path, run: int | None) -> LoadedPolicy:
-    from deploy import convert
-    from train import results
+    from bottlefarm.deploy import convert
+    from bottlefarm.train import results
 
     state_dict, meta, npz = convert.load_farm_checkpoint(folder)
     params, _ = results.load_run_checkpoint(folder)

@@ -32,8 +32,8 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from assets import constants as C
-from assets import ids as I
+from bottlefarm.assets import constants as C
+from bottlefarm.assets import ids as I
 
 MM_PER_TURN_TO_M_PER_RAD = 1e-3 / (2.0 * math.pi)
 

@@ -37,8 +37,8 @@ from typing import Any
 
 import numpy as np
 
-from evaluation import policies
-from evaluation.realism import MM_PER_TURN_TO_M_PER_RAD
+from bottlefarm.evaluation import policies
+from bottlefarm.evaluation.realism import MM_PER_TURN_TO_M_PER_RAD
 
 ENV = "unscrew_thread"
 DEFAULT_PITCH_MM = (1.5, 4.5)
@@ -67,7 +67,7 @@ def make_batched(env_overrides: Mapping[str, Any] | None, width: int):
     policies.prepare_jax()
     import jax
 
-    import mjx_env
+    from bottlefarm import mjx_env
 
     env = mjx_env.make(ENV, **dict(DEFAULT_ENV_OVERRIDES if env_overrides is None else env_overrides))
     return env, jax.jit(jax.vmap(env.reset)), jax.jit(env.step_batch), width
@@ -81,7 +81,7 @@ def grid_episodes(params, pitch_m_per_rad: np.ndarray, friction_nm: np.ndarray, 
     import jax
     import jax.numpy as jnp
 
-    from mjx_env import episodes
+    from bottlefarm.mjx_env import episodes
 
     env, reset, step, width = batched
     if not env.has_thread:
@@ -112,8 +112,8 @@ def real_grid_episodes(sb3_model, pitch_m_per_rad: np.ndarray, friction_nm: np.n
     Success is the stage's own: the cap left the thread with neither grasp slipping."""
     import dataclasses as dc
 
-    from evaluation import gap
-    from evaluation.realism import RealismConfig
+    from bottlefarm.evaluation import gap
+    from bottlefarm.evaluation.realism import RealismConfig
 
     succ, steps, draws = np.zeros(len(pitch_m_per_rad), bool), np.zeros(len(pitch_m_per_rad), int), []
     for i, (p, f) in enumerate(zip(pitch_m_per_rad, friction_nm)):
@@ -139,7 +139,7 @@ def _act():
         import jax
         import jax.numpy as jnp
 
-        from train import networks
+        from bottlefarm.train import networks
 
         _ACT = jax.jit(lambda p, o: jnp.clip(networks.policy_mean(p, o), -1.0, 1.0))
     return _ACT
@@ -149,7 +149,7 @@ def _training_box(pol: policies.LoadedPolicy) -> dict[str, list[float]] | None:
     """The policy's training pitch (mm/turn) and friction ranges, if it trained with the thread."""
     if pol.env != ENV:
         return None
-    from mjx_env import task
+    from bottlefarm.mjx_env import task
 
     cfg = task.make_task_config(**{k: v for k, v in pol.env_overrides.items()})
     return {"pitch_mm_per_turn": [p / MM_PER_TURN_TO_M_PER_RAD for p in cfg.pitch_range_m_per_rad],
@@ -252,7 +252,7 @@ def run_grid(policies_by_label: Mapping[str, str | pathlib.Path | policies.Loade
         env = batched[0]
         res |= {"env": ENV, "env_config": dataclasses.asdict(env.cfg), "max_episode_steps": env.cfg.max_episode_steps}
     else:
-        from evaluation.realism import RealismConfig
+        from bottlefarm.evaluation.realism import RealismConfig
 
         res |= {"env": "CPU full-task unscrew stage", "realism": RealismConfig().to_dict(),
                 "max_episode_steps": REAL_STEP_LIMIT}
@@ -326,7 +326,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"bottlefarm gap --grid: {e}", file=sys.stderr)
         return 2
     P, F = grid_axes(tuple(args.pitch_range), tuple(args.friction_range), args.pitches, args.frictions)
-    from deploy.convert import CheckpointError
+    from bottlefarm.deploy.convert import CheckpointError
 
     try:
         res = run_grid(pols, P, F, args.out, episodes=args.episodes, seed=args.seed, batch_size=args.batch_size,

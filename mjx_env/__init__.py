@@ -16,11 +16,11 @@ def make(name: str, **overrides):
     """
     if name not in ENV_NAMES:
         raise ValueError(f"unknown env {name!r}; expected one of {ENV_NAMES}")
-    from mjx_env import task
-    from mjx_env.xla import prepare_jax
+    from bottlefarm.mjx_env import task
+    from bottlefarm.mjx_env.xla import prepare_jax
 
     prepare_jax()  # before the first JAX import (see mjx_env/xla.py)
-    from mjx_env.unscrew import UnscrewEnv
+    from bottlefarm.mjx_env.unscrew import UnscrewEnv
 
     return UnscrewEnv(name, task.make_task_config(**overrides))
 
@@ -29,7 +29,7 @@ def make_gym(name: str, **overrides):
     """The CPU MuJoCo twin of `make(name)` as a Gymnasium env."""
     if name not in ENV_NAMES:
         raise ValueError(f"unknown env {name!r}; expected one of {ENV_NAMES}")
-    from mjx_env import task
-    from mjx_env.gym_env import UnscrewGymEnv
+    from bottlefarm.mjx_env import task
+    from bottlefarm.mjx_env.gym_env import UnscrewGymEnv
 
     return UnscrewGymEnv(name, task.make_task_config(**overrides))

@@ -12,9 +12,9 @@ import dataclasses
 import mujoco
 import numpy as np
 
-from assets import constants as C
-from assets import ids as I
-from mjx_env import task as T
+from bottlefarm.assets import constants as C
+from bottlefarm.assets import ids as I
+from bottlefarm.mjx_env import task as T
 
 
 @dataclasses.dataclass

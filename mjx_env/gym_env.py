@@ -10,8 +10,8 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
-from mjx_env import task as T
-from mjx_env.cpu import UnscrewSim
+from bottlefarm.mjx_env import task as T
+from bottlefarm.mjx_env.cpu import UnscrewSim
 
 
 class UnscrewGymEnv(gym.Env):

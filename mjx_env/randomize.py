@@ -11,7 +11,7 @@ import jax
 import numpy as np
 from flax import struct
 
-from mjx_env.task import TaskConfig
+from bottlefarm.mjx_env.task import TaskConfig
 
 
 @struct.dataclass

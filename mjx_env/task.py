@@ -205,7 +205,7 @@ class TaskConfig:
 
     def task_model(self, scene: str):
         """A copy of `scene`'s task model as this config builds it (lean, fused), options set."""
-        from assets import scenes
+        from bottlefarm.assets import scenes
 
         model = scenes.load(scene, lean=self.lean_scene,
                             fuse_static=self.lean_scene and self.fuse_static).__copy__()

@@ -21,11 +21,11 @@ import numpy as np
 from brax.envs.base import Env, State
 from mujoco import mjx
 
-from assets import ids as I
-from mjx_env import chain
-from mjx_env import cpu
-from mjx_env import randomize
-from mjx_env import task as T
+from bottlefarm.assets import ids as I
+from bottlefarm.mjx_env import chain
+from bottlefarm.mjx_env import cpu
+from bottlefarm.mjx_env import randomize
+from bottlefarm.mjx_env import task as T
 
 
 class UnscrewEnv(Env):

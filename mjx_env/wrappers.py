@@ -5,7 +5,7 @@ from __future__ import annotations
 from brax.envs.base import State, Wrapper
 from brax.envs.wrappers import training as brax_training
 
-from mjx_env.unscrew import UnscrewEnv
+from bottlefarm.mjx_env.unscrew import UnscrewEnv
 
 
 class _DoneOnSuccessOnly(Wrapper):

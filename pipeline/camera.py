@@ -26,7 +26,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-from assets import constants as C  # noqa: E402
+from bottlefarm.assets import constants as C  # noqa: E402
 
 # Geom groups the perception camera sees: 0 = scene objects (table, bottle), 1 = robot visual
 # meshes. Group 2 holds the robot's collision primitives (assets/robot.py); sites (group 4:

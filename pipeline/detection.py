@@ -15,8 +15,8 @@ from typing import Protocol
 import cv2
 import numpy as np
 
-from assets import constants as C
-from pipeline.camera import CameraIntrinsics, depth_to_points
+from bottlefarm.assets import constants as C
+from bottlefarm.pipeline.camera import CameraIntrinsics, depth_to_points
 
 
 class PerceptionError(RuntimeError):

@@ -26,11 +26,11 @@ import dataclasses
 import mujoco
 import numpy as np
 
-from assets import constants as C
-from assets import ids as I
-from assets import robot
-from mjx_env.cpu import wrist_force_world
-from pipeline import ik, kinematics
+from bottlefarm.assets import constants as C
+from bottlefarm.assets import ids as I
+from bottlefarm.assets import robot
+from bottlefarm.mjx_env.cpu import wrist_force_world
+from bottlefarm.pipeline import ik, kinematics
 
 
 class GraspError(RuntimeError):

@@ -27,9 +27,9 @@ from collections.abc import Callable
 import numpy as np
 import pinocchio as pin
 
-from assets import constants as C
-from assets import scenes
-from pipeline import kinematics
+from bottlefarm.assets import constants as C
+from bottlefarm.assets import scenes
+from bottlefarm.pipeline import kinematics
 
 APPROACH_AXIS = 0  # grasp frame's x axis points from the palm out between the fingers
 

@@ -12,8 +12,8 @@ import functools
 import numpy as np
 import pinocchio as pin
 
-from assets import constants as C
-from assets import urdf
+from bottlefarm.assets import constants as C
+from bottlefarm.assets import urdf
 
 KINEMATIC_JOINTS = (C.TORSO_JOINT, *C.HEAD_JOINTS, *C.ARM_JOINTS["left"], *C.ARM_JOINTS["right"])
 

@@ -8,9 +8,9 @@ import dataclasses
 import mujoco
 import numpy as np
 
-from assets import constants as C
-from assets import ids as I
-from pipeline import collision, ik, kinematics, planning, trajectory
+from bottlefarm.assets import constants as C
+from bottlefarm.assets import ids as I
+from bottlefarm.pipeline import collision, ik, kinematics, planning, trajectory
 
 SETTLE_S = 0.15  # hold after each motion so the servos catch up
 

@@ -27,13 +27,13 @@ import cv2
 import mujoco
 import numpy as np
 
-from assets import constants as C
-from pipeline import camera as cam
-from pipeline.detection import (  # noqa: F401  (re-exported: the stage's public API)
+from bottlefarm.assets import constants as C
+from bottlefarm.pipeline import camera as cam
+from bottlefarm.pipeline.detection import (  # noqa: F401  (re-exported: the stage's public API)
     BottleDetector, Box, DepthDetector, NoBottleError, NoContrastError, PerceptionError,
     TableConfig, TableScene, YoloDetector, fit_table,
 )
-from pipeline.segmentation import SegmentConfig, Segmentation, segment  # noqa: F401
+from bottlefarm.pipeline.segmentation import SegmentConfig, Segmentation, segment  # noqa: F401
 
 
 @dataclasses.dataclass(frozen=True)

@@ -21,10 +21,10 @@ import dataclasses
 
 import numpy as np
 
-from assets import constants as C
-from assets import ids as I
-from mjx_env import task
-from pipeline import collision, grasp, ik, kinematics, motion
+from bottlefarm.assets import constants as C
+from bottlefarm.assets import ids as I
+from bottlefarm.mjx_env import task
+from bottlefarm.pipeline import collision, grasp, ik, kinematics, motion
 
 
 class PickError(RuntimeError):

@@ -24,8 +24,8 @@ import traceback
 
 import numpy as np
 
-from assets import constants as C
-from pipeline import collision
+from bottlefarm.assets import constants as C
+from bottlefarm.pipeline import collision
 
 STARTUP_GRACE_S = 60.0  # worker start (Python, MuJoCo, OMPL imports, scene compile) on a busy CPU
 
@@ -86,7 +86,7 @@ def _solve_in_worker(req: PlanRequest) -> dict:
     from ompl import geometric as og
     from ompl import util as ou
 
-    from assets import scenes
+    from bottlefarm.assets import scenes
 
     ou.setLogLevel(ou.LOG_ERROR)
     ou.RNG.setSeed(int(req.seed) + 1)  # OMPL treats seed 0 as "unset"
@@ -234,7 +234,7 @@ def _as_arm_q(name: str, q, lo, hi) -> np.ndarray:
 
 def plan_request(req: PlanRequest) -> PlanResult:
     """Plan `req` (checked here first with MuJoCo alone, then solved in the SBL worker)."""
-    from assets import scenes
+    from bottlefarm.assets import scenes
 
     if req.side not in C.SIDES:
         raise PlanningError(f"side must be one of {C.SIDES}, got {req.side!r}")

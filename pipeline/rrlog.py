@@ -69,8 +69,8 @@ from typing import Protocol
 import numpy as np
 import rerun as rr
 
-from assets import constants as C
-from assets import urdf as urdf_assets
+from bottlefarm.assets import constants as C
+from bottlefarm.assets import urdf as urdf_assets
 
 APP_ID = "bottlefarm_full_task"
 SIM_TIMELINE = "sim"
@@ -483,7 +483,7 @@ class RunLogger:
         """Log a Pinocchio configuration q [nq] of `pipeline.kinematics` (torso, head, both arms)."""
         if not self.enabled:
             return
-        from pipeline import kinematics
+        from bottlefarm.pipeline import kinematics
 
         kin = kinematics.load()
         q = np.asarray(q, dtype=np.float64)
@@ -537,7 +537,7 @@ class RunLogger:
             return
         import pinocchio as pin
 
-        from pipeline import kinematics
+        from bottlefarm.pipeline import kinematics
 
         kin = kinematics.load()
         q_path = np.asarray(q_path, dtype=np.float64)

@@ -21,11 +21,11 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-from assets import constants as C  # noqa: E402
-from assets import ids as I  # noqa: E402
-from assets import robot, scenes  # noqa: E402
-from pipeline import grasp, kinematics, motion, perception, pick, unscrew  # noqa: E402
-from pipeline import camera as cam  # noqa: E402
+from bottlefarm.assets import constants as C  # noqa: E402
+from bottlefarm.assets import ids as I  # noqa: E402
+from bottlefarm.assets import robot, scenes  # noqa: E402
+from bottlefarm.pipeline import grasp, kinematics, motion, perception, pick, unscrew  # noqa: E402
+from bottlefarm.pipeline import camera as cam  # noqa: E402
 
 STAGES = ("obtain_positions", "pick_bottle", "grasp_cap", "unscrew")
 PAPER_TABLE1_S = {"obtain_positions": (1.4, 0.2), "pick_bottle": (20.6, 0.8), "grasp_cap": (22.1, 0.5),
@@ -83,7 +83,7 @@ def run_once(policy, bottle_xy, rrd_path: pathlib.Path | None = None, spawn: boo
     kin = kinematics.load()
     log = None
     if rrd_path is not None:
-        from pipeline.rrlog import RunLogger
+        from bottlefarm.pipeline.rrlog import RunLogger
 
         log = RunLogger(rrd_path, spawn=spawn)
     record: dict[str, Any] = {"bottle_xy": [float(v) for v in bottle_xy], "sim_s": {}, "wall_s": {},

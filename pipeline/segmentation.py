@@ -16,8 +16,8 @@ import dataclasses
 import cv2
 import numpy as np
 
-from assets import constants as C
-from pipeline.detection import Box, NoBottleError, NoContrastError, PerceptionError, TableScene
+from bottlefarm.assets import constants as C
+from bottlefarm.pipeline.detection import Box, NoBottleError, NoContrastError, PerceptionError, TableScene
 
 _BG, _BODY, _CAP = 1, 2, 3  # watershed marker labels
 

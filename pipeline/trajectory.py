@@ -21,8 +21,8 @@ import dataclasses
 
 import numpy as np
 
-from assets import constants as C
-from pipeline import kinematics
+from bottlefarm.assets import constants as C
+from bottlefarm.pipeline import kinematics
 
 
 @dataclasses.dataclass(frozen=True)

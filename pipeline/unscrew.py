@@ -45,12 +45,12 @@ import mujoco
 import numpy as np
 import pinocchio as pin
 
-from assets import constants as C
-from assets import ids as I
-from assets import robot
-from mjx_env import task as T
-from mjx_env.cpu import wrist_force_world
-from pipeline import grasp, ik, kinematics
+from bottlefarm.assets import constants as C
+from bottlefarm.assets import ids as I
+from bottlefarm.assets import robot
+from bottlefarm.mjx_env import task as T
+from bottlefarm.mjx_env.cpu import wrist_force_world
+from bottlefarm.pipeline import grasp, ik, kinematics
 
 FAILURES = {
     "no_ik": "no IK solution",

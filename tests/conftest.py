@@ -1,6 +1,6 @@
 import pathlib
 
-from mjx_env.xla import prepare_jax
+from bottlefarm.mjx_env.xla import prepare_jax
 
 prepare_jax()  # before JAX: the CPU scheduler flag (vmapped MJX can hang without it), EGL
 
@@ -18,7 +18,7 @@ class Batched:
     """An env with jitted, vmapped reset/step shared by the whole test session."""
 
     def __init__(self, name, **overrides):
-        import mjx_env
+        from bottlefarm import mjx_env
 
         self.env = mjx_env.make(name, **overrides)
         self.reset = jax.jit(jax.vmap(self.env.reset))

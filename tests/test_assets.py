@@ -2,9 +2,9 @@ import mujoco
 import numpy as np
 import pytest
 
-from assets import constants as C
-from assets import robot, scenes, urdf
-from pipeline import kinematics
+from bottlefarm.assets import constants as C
+from bottlefarm.assets import robot, scenes, urdf
+from bottlefarm.pipeline import kinematics
 
 
 def test_urdf_mends():

@@ -34,7 +34,7 @@ def _fresh_python(code: str, env_extra: dict) -> str:
 
 def test_entry_points_set_the_cpu_scheduler_flag_before_jax():
     # Without it `bottlefarm train --config configs/quick.yaml` deadlocked on jax 0.10's CPU.
-    from mjx_env.xla import CPU_SCHEDULER_FLAG
+    from bottlefarm.mjx_env.xla import CPU_SCHEDULER_FLAG
 
     code = ("import os\nfrom bottlefarm import cli\n"
             "cli.main(['plot', 'fig10', '/no/such/sweep'])\nprint(os.environ['XLA_FLAGS'])")
@@ -49,7 +49,7 @@ def test_entry_points_set_the_cpu_scheduler_flag_before_jax():
 def test_prepare_jax_after_jax_warns_when_the_flag_is_missing(monkeypatch):
     import pytest
 
-    from mjx_env.xla import prepare_jax
+    from bottlefarm.mjx_env.xla import prepare_jax
 
     monkeypatch.delenv("XLA_FLAGS", raising=False)
     with pytest.warns(UserWarning, match="imported before"):
@@ -59,7 +59,7 @@ def test_prepare_jax_after_jax_warns_when_the_flag_is_missing(monkeypatch):
 def test_prepare_jax_picks_egl_only_where_libegl_is_found(monkeypatch):
     import ctypes.util
 
-    from mjx_env.xla import prepare_jax
+    from bottlefarm.mjx_env.xla import prepare_jax
 
     monkeypatch.delenv("MUJOCO_GL", raising=False)
     monkeypatch.setattr(ctypes.util, "find_library", lambda name: None)
@@ -115,7 +115,7 @@ def test_quickstart_refuses_a_folder_that_holds_no_finished_sweep(tmp_path, caps
 def test_parse_sets_reads_yaml_values_and_names_the_option():
     import pytest
 
-    from bottlefarm.keyvalue import parse_sets
+    from bottlefarm.train.keyvalue import parse_sets
 
     assert parse_sets(["latency_steps=2", "friction_range_nm=[0.6, 8e-1]", "k_f=-5e-4"], "realism") == {
         "latency_steps": 2, "friction_range_nm": [0.6, 0.8], "k_f": -5e-4}

@@ -9,8 +9,8 @@ import jax
 import numpy as np
 import pytest
 
-from deploy import convert, export
-from train import networks, results
+from bottlefarm.deploy import convert, export
+from bottlefarm.train import networks, results
 
 ENV = "unscrew"
 OVERRIDES = {"mode": "kinematic"}
@@ -75,7 +75,7 @@ def test_zip_loads_without_the_project(deployed, sweep):
         "assert float(m.action_space.low.min()) == -1.0 and float(m.action_space.high.max()) == 1.0; "
         f"obs = np.load({str(sweep / 'obs.npy')!r}); a, _ = m.predict(obs, deterministic=True); "
         f"np.save({str(sweep / 'act.npy')!r}, a); "
-        "bad = [k for k in sys.modules if k.split('.')[0] in ('train', 'deploy', 'mjx_env', 'assets', 'jax')]; "
+        "bad = [k for k in sys.modules if k.split('.')[0] == 'jax' or k.startswith(('bottlefarm.train', 'bottlefarm.deploy', 'bottlefarm.mjx_env', 'bottlefarm.assets'))]; "
         "assert not bad, bad"
     )
     np.save(sweep / "obs.npy", obs)
@@ -142,7 +142,7 @@ def test_import_refuses_other_architectures(tmp_path):
 
 
 def test_onnx_export_matches(sweep, tmp_path):
-    from deploy import onnx_export
+    from bottlefarm.deploy import onnx_export
 
     info = export.deploy_run(sweep, tmp_path / "policy.onnx", fmt="onnx", n_verify=2000)
     assert info["onnx_max_abs_diff"]["action"] < 1e-5 and info["onnx_max_abs_diff"]["value"] < 1e-5
@@ -162,7 +162,7 @@ def test_deploy_cli_reports_the_onnx_check(sweep, tmp_path, capsys):
 def test_closed_loop_cpu_twin_at_least_mjx(deployed, sweep, kin_env):
     from stable_baselines3 import PPO
 
-    from deploy import closed_loop
+    from bottlefarm.deploy import closed_loop
     from tests.conftest import BATCH
 
     out, _ = deployed
@@ -174,7 +174,7 @@ def test_closed_loop_cpu_twin_at_least_mjx(deployed, sweep, kin_env):
 
 
 def test_equivalence_is_relative_for_large_values_and_absolute_near_zero():
-    from deploy import verify
+    from bottlefarm.deploy import verify
 
     ok = verify.max_differences({"value": np.array([-40.0]), "action": np.array([0.5])},
                                 {"value": np.array([-40.0 + 1.5e-5]), "action": np.array([0.5 + 5e-6])})

@@ -5,8 +5,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import mjx_env
-from mjx_env import randomize, task
+from bottlefarm import mjx_env
+from bottlefarm.mjx_env import randomize, task
 from tests.conftest import BATCH
 
 KEYS = jax.random.split(jax.random.PRNGKey(0), BATCH)
@@ -102,7 +102,7 @@ def test_scripted_opposite_increments_succeed(fixture, request):
 
 
 def test_brax_training_wrappers_autoreset(kin_env):
-    from mjx_env.wrappers import wrap_for_training
+    from bottlefarm.mjx_env.wrappers import wrap_for_training
 
     env = wrap_for_training(mjx_env.make("unscrew", mode="kinematic", max_episode_steps=5))
     reset, step = jax.jit(env.reset), jax.jit(env.step)
@@ -219,7 +219,7 @@ def test_arm_chains_refuse_a_moving_base():
     """A chain whose base body has a joint of its own is refused, naming the body."""
     import mujoco
 
-    from mjx_env.chain import ArmChains
+    from bottlefarm.mjx_env.chain import ArmChains
 
     model = mujoco.MjModel.from_xml_string("""<mujoco><worldbody>
       <body name="cart"><joint name="slide" type="slide"/><geom size=".1"/>

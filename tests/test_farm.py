@@ -15,7 +15,7 @@ import pytest
 
 from bottlefarm import cli
 from tests.sweep_checks import assert_same_state
-from train import loop, results, sweep
+from bottlefarm.train import loop, results, sweep
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 SETS = ["n_runs=4", "total_timesteps=6144", "chunk_updates=2"]  # 12 updates = 6 chunks of 2

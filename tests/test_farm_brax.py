@@ -8,7 +8,7 @@ import jax
 import numpy as np
 import pytest
 
-from train import brax_ppo, sweep
+from bottlefarm.train import brax_ppo, sweep
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 

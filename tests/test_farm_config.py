@@ -9,8 +9,8 @@ import sys
 
 import pytest
 
-from train import loop, sweep
-from train.sweep import SweepConfigError
+from bottlefarm.train import loop, sweep
+from bottlefarm.train.sweep import SweepConfigError
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -111,7 +111,7 @@ def test_cli_rejects_bad_config_before_any_env_or_compile():
     code = (
         "import sys; from bottlefarm import cli\n"
         "rc = cli.main(['train', '--config', 'configs/quick.yaml', '--set', 'n_runs=-2'])\n"
-        "print(rc, 'mjx_env.unscrew' in sys.modules, 'train.farm' in sys.modules)\n"
+        "print(rc, 'bottlefarm.mjx_env.unscrew' in sys.modules, 'bottlefarm.train.farm' in sys.modules)\n"
     )
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
                          timeout=120)

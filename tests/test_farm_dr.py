@@ -16,8 +16,8 @@ import pytest
 
 from tests.sweep_checks import assert_same_state
 from tests.toy_env import ReachEnv
-from train import farm as F
-from train import loop, results, sweep
+from bottlefarm.train import farm as F
+from bottlefarm.train import loop, results, sweep
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 PITCH = [[3.0e-4, 4.0e-4], [5.0e-4, 6.0e-4]]  # m/rad, run 0 and run 1

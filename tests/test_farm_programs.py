@@ -4,8 +4,8 @@ import jax
 import numpy as np
 
 from tests.toy_env import ReachEnv
-from train import farm as F
-from train import ppo, sweep
+from bottlefarm.train import farm as F
+from bottlefarm.train import ppo, sweep
 
 
 def test_two_programs_equal_the_update_scan_and_freeze_a_diverged_run():

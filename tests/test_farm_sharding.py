@@ -19,7 +19,7 @@ import faulthandler, sys; faulthandler.dump_traceback_later(240, exit=True)
 import jax, numpy as np
 jax.config.update("jax_compilation_cache_dir", str(ROOT / ".cache" / "jax"))
 from tests.toy_env import ReachEnv
-from train import farm as F, sweep
+from bottlefarm.train import farm as F, sweep
 
 assert len(jax.devices()) == 4, jax.devices()
 cfg = sweep.from_dict(dict(n_runs=6, total_timesteps=2048, chunk_updates=2,

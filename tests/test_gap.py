@@ -11,8 +11,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from evaluation import gap, policies, robustness
-from evaluation.realism import MM_PER_TURN_TO_M_PER_RAD, RealismConfig, RealWorld
+from bottlefarm.evaluation import gap, policies, robustness
+from bottlefarm.evaluation.realism import MM_PER_TURN_TO_M_PER_RAD, RealismConfig, RealWorld
 from tests.test_pipeline import REPO, _opening_policy_zip
 
 OPENING = np.array([0.4, -0.4])
@@ -37,7 +37,7 @@ def test_policy_loads_in_both_forms(opening):
     pol_zip, folder = opening
     pol_ck = policies.load_policy(folder)
     obs = np.random.default_rng(0).normal(0, 0.3, (16, 24)).astype(np.float32)
-    from train import networks
+    from bottlefarm.train import networks
 
     for pol in (pol_zip, pol_ck):
         jax_act = np.asarray(networks.policy_mean(jax.tree_util.tree_map(jnp.asarray, pol.params), obs))

@@ -3,9 +3,9 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from assets import constants as C
-from assets import robot, scenes
-from pipeline import ik, kinematics
+from bottlefarm.assets import constants as C
+from bottlefarm.assets import robot, scenes
+from bottlefarm.pipeline import ik, kinematics
 
 POS_TOL_M = 1e-3
 ROT_TOL_RAD = 1e-3

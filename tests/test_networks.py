@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from tests.toy_env import ReachEnv
-from train import ppo
-from train.config import PPOConfig
-from train.networks import orthogonal
+from bottlefarm.train import ppo
+from bottlefarm.train.config import PPOConfig
+from bottlefarm.train.networks import orthogonal
 
 
 @pytest.mark.parametrize("shape", [(24, 64), (64, 64), (64, 2), (64, 1), (3, 5)])

@@ -10,11 +10,11 @@ import mujoco
 import numpy as np
 import pytest
 
-from assets import constants as C
-from assets import robot, scenes
-from pipeline import camera as cam
-from pipeline import kinematics
-from pipeline import perception as P
+from bottlefarm.assets import constants as C
+from bottlefarm.assets import robot, scenes
+from bottlefarm.pipeline import camera as cam
+from bottlefarm.pipeline import kinematics
+from bottlefarm.pipeline import perception as P
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TOL_M = 0.01  # the stage's accuracy spec
@@ -163,8 +163,8 @@ def test_yolo_detector_needs_ultralytics():
 def test_stage_never_imports_jax():
     code = textwrap.dedent("""
         import sys, mujoco
-        from assets import scenes
-        from pipeline import camera, kinematics, perception
+        from bottlefarm.assets import scenes
+        from bottlefarm.pipeline import camera, kinematics, perception
         m = scenes.full_task_spec().compile()
         d = mujoco.MjData(m)
         mujoco.mj_resetDataKeyframe(m, d, m.key("home").id)

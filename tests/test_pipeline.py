@@ -16,7 +16,7 @@ def _opening_policy_zip(path: pathlib.Path) -> None:
     import torch
     from stable_baselines3 import PPO
 
-    from deploy.convert import _SpacesOnlyEnv
+    from bottlefarm.deploy.convert import _SpacesOnlyEnv
 
     model = PPO("MlpPolicy", _SpacesOnlyEnv(24, 2, -1.0, 1.0), device="cpu", seed=0)
     with torch.no_grad():

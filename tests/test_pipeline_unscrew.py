@@ -11,10 +11,10 @@ import mujoco
 import numpy as np
 import pytest
 
-from assets import constants as C
-from assets import scenes
-from mjx_env.cpu import UnscrewSim
-from pipeline import grasp, unscrew
+from bottlefarm.assets import constants as C
+from bottlefarm.assets import scenes
+from bottlefarm.mjx_env.cpu import UnscrewSim
+from bottlefarm.pipeline import grasp, unscrew
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 PAPER_UNSCREW_S = 16.3  # Table 1
@@ -125,8 +125,8 @@ def test_near_singular_targets_are_refused_then_reported():
 
 _STAGE = """
 import json, sys, mujoco, numpy as np
-from assets import scenes
-from pipeline import grasp, unscrew
+from bottlefarm.assets import scenes
+from bottlefarm.pipeline import grasp, unscrew
 {policy}
 model = scenes.load("full_task").__copy__()
 data = mujoco.MjData(model)
@@ -154,7 +154,7 @@ def test_stage_imports_no_jax():
 
 @pytest.fixture(scope="module")
 def sb3_zip(tmp_path_factory):
-    from deploy import export
+    from bottlefarm.deploy import export
     from tests.test_deploy import _constant_opening_params, _fake_sweep
 
     tmp = tmp_path_factory.mktemp("unscrew_policy")

@@ -12,9 +12,9 @@ import mujoco
 import numpy as np
 import pytest
 
-from assets import constants as C
-from assets import scenes
-from pipeline import collision, ik, kinematics, motion, pick, planning, trajectory
+from bottlefarm.assets import constants as C
+from bottlefarm.assets import scenes
+from bottlefarm.pipeline import collision, ik, kinematics, motion, pick, planning, trajectory
 
 BOTTLE_XYZ = np.array([*C.FULL_TASK_BOTTLE_XY_M, C.TABLE_HEIGHT_M + C.BOTTLE_BODY_HEIGHT_M / 2])
 PRE_GRASP = BOTTLE_XYZ + [-0.12, 0.0, 0.0]  # 12 cm in front of the bottle, over the table
@@ -173,8 +173,8 @@ def test_a_process_that_plans_exits_cleanly():
     script = textwrap.dedent(
         """
         import mujoco, numpy as np
-        from assets import scenes
-        from pipeline import collision, ik, planning
+        from bottlefarm.assets import scenes
+        from bottlefarm.pipeline import collision, ik, planning
         if __name__ == "__main__":
             m = scenes.load("full_task"); d = mujoco.MjData(m)
             mujoco.mj_resetDataKeyframe(m, d, m.key("home").id)

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from stable_baselines3 import PPO
 
-from train import PPOConfig, PPOHParams
+from bottlefarm.train import PPOConfig, PPOHParams
 
 
 def test_defaults_are_sb3_with_the_papers_settings():

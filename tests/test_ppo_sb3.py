@@ -16,8 +16,8 @@ from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.vec_env import DummyVecEnv
 from tests.toy_env import BoxSpacesEnv
 
-from train import losses, networks, ppo
-from train.config import PPOConfig, PPOHParams
+from bottlefarm.train import losses, networks, ppo
+from bottlefarm.train.config import PPOConfig, PPOHParams
 
 OBS_SIZE, ACTION_SIZE = 4, 2
 ATOL = 1e-5

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from tests.toy_env import ReachEnv
 
-from train import PPOConfig, PPOHParams, make_train, networks, rollout
+from bottlefarm.train import PPOConfig, PPOHParams, make_train, networks, rollout
 
 CHUNK = 3
 N_CHUNKS = 7

@@ -4,7 +4,7 @@ import jax
 import numpy as np
 import pytest
 
-from train import rollout
+from bottlefarm.train import rollout
 
 
 def test_flat_runs_step_equals_the_nested_vmap(kin_env):

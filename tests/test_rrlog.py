@@ -15,7 +15,7 @@ import tempfile
 import numpy as np
 import pytest
 
-from assets import constants as C
+from bottlefarm.assets import constants as C
 
 rr = pytest.importorskip("rerun")
 
@@ -39,7 +39,7 @@ def rerun_on(monkeypatch):
 
 
 def _rerun_cli(*args: str) -> subprocess.CompletedProcess:
-    from pipeline import rrlog
+    from bottlefarm.pipeline import rrlog
 
     out = rrlog.rerun_cli(*args, timeout_s=60)
     return subprocess.CompletedProcess(out.args, out.returncode, out.stdout.decode(errors="replace"),
@@ -58,13 +58,13 @@ def _quat_matrix(x, y, z, w) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def kin():
-    from pipeline import kinematics
+    from bottlefarm.pipeline import kinematics
 
     return kinematics.load()
 
 
 def _synthetic_run(path: pathlib.Path, kin, **logger_kw) -> None:
-    from pipeline import rrlog
+    from bottlefarm.pipeline import rrlog
 
     rng = np.random.default_rng(0)
     intr = _Intrinsics()
@@ -167,7 +167,7 @@ def test_close_optimizes_the_file_keeping_its_entities(tmp_path, rerun_on, kin):
     # rerun 0.41's viewer showed no robot for a full run's file as written ("lazy load
     # failed") and the whole scene for the same file after `rerun rrd optimize` (headless
     # screenshots); the rewrite must keep every entity and leave no temporary file.
-    from pipeline import rrlog
+    from bottlefarm.pipeline import rrlog
 
     raw, opt = tmp_path / "raw.rrd", tmp_path / "opt.rrd"
     _synthetic_run(raw, kin, optimize=False)
@@ -190,7 +190,7 @@ def test_close_optimizes_the_file_keeping_its_entities(tmp_path, rerun_on, kin):
 
 def test_link_poses_match_rerun_urdf_joints(kin):
     """Pinocchio FK, made parent-relative as `robot()` logs it, equals rerun's own URDF joint model."""
-    from pipeline import rrlog
+    from bottlefarm.pipeline import rrlog
 
     q = kin.q_from_named(C.PRE_UNSCREW_POSE)
     with tempfile.TemporaryDirectory() as tmp:
@@ -208,7 +208,7 @@ def test_link_poses_match_rerun_urdf_joints(kin):
 
 
 def test_rerun_off_is_a_no_op(tmp_path, monkeypatch):
-    from pipeline import rrlog
+    from bottlefarm.pipeline import rrlog
 
     monkeypatch.setenv("RERUN", "off")
     path = tmp_path / "off.rrd"
@@ -221,7 +221,7 @@ def test_rerun_off_is_a_no_op(tmp_path, monkeypatch):
 
 
 def test_bad_inputs_say_what_was_expected(tmp_path, rerun_on):
-    from pipeline import rrlog
+    from bottlefarm.pipeline import rrlog
 
     with rrlog.RunLogger(tmp_path / "bad.rrd", robot_model=False) as log:
         with pytest.raises(ValueError, match=r"uint8 \[24, 32, 3\]"):
@@ -234,7 +234,7 @@ def test_bad_inputs_say_what_was_expected(tmp_path, rerun_on):
 
 def test_joint_model_matches_rerun_compute_transform():
     """`joints()`' NumPy URDF joints equal rerun's own `UrdfJoint.compute_transform` (all joint types)."""
-    from pipeline import rrlog
+    from bottlefarm.pipeline import rrlog
 
     with tempfile.TemporaryDirectory() as tmp:
         tree = rr.urdf.UrdfTree.from_file_path(rrlog.write_urdf(pathlib.Path(tmp)))
@@ -253,7 +253,7 @@ def test_joint_model_matches_rerun_compute_transform():
 
 
 def test_quat_xyzw_round_trips_including_half_turns():
-    from pipeline import rrlog
+    from bottlefarm.pipeline import rrlog
 
     rng = np.random.default_rng(2)
     axes = rng.normal(size=(200, 3))

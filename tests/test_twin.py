@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-import mjx_env
-from mjx_env import cpu
+from bottlefarm import mjx_env
+from bottlefarm.mjx_env import cpu
 from tests.conftest import BATCH
 
 

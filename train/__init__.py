@@ -4,18 +4,27 @@
 info["truncation"]/info["success"]), never a particular robot; per-run env data (e.g. DR
 ranges) is an opaque pytree passed as `reset(key, env_params)`, built by the env's
 `dr_params`.
+
+Importing this package does not import JAX: its names load on first use (`train.keyvalue`,
+`train.sweep` and the CLI read configs without it).
 """
 
-from train.config import PPOConfig, PPOHParams
-from train.networks import from_sb3_state_dict, to_sb3_state_dict
-from train.ppo import PPOTrain, TrainState, make_train
+import importlib
 
-__all__ = [
-    "PPOConfig",
-    "PPOHParams",
-    "PPOTrain",
-    "TrainState",
-    "from_sb3_state_dict",
-    "make_train",
-    "to_sb3_state_dict",
-]
+_EXPORTS = {
+    "PPOConfig": "config",
+    "PPOHParams": "config",
+    "from_sb3_state_dict": "networks",
+    "to_sb3_state_dict": "networks",
+    "PPOTrain": "ppo",
+    "TrainState": "ppo",
+    "make_train": "ppo",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

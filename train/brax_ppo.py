@@ -21,8 +21,8 @@ from typing import Any
 import jax
 import numpy as np
 
-from train.results import atomic_write_json
-from train.sweep import SweepConfig, dr_ranges, save_resolved, task_overrides
+from bottlefarm.train.results import atomic_write_json
+from bottlefarm.train.sweep import SweepConfig, dr_ranges, save_resolved, task_overrides
 
 
 def ensure_device_put_replicated() -> None:
@@ -93,7 +93,7 @@ def train_sweep(cfg: SweepConfig) -> dict[str, Any]:
     ensure_device_put_replicated()
     from brax.training.agents.ppo import train as brax_train
 
-    import mjx_env
+    from bottlefarm import mjx_env
 
     out = cfg.out_dir
     out.mkdir(parents=True, exist_ok=True)

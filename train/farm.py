@@ -49,9 +49,9 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from train import ppo, rollout
-from train.config import PPOHParams
-from train.sweep import RUN_RANGE_KEYS, SweepConfig, run_dr_ranges, task_overrides
+from bottlefarm.train import ppo, rollout
+from bottlefarm.train.config import PPOHParams
+from bottlefarm.train.sweep import RUN_RANGE_KEYS, SweepConfig, run_dr_ranges, task_overrides
 
 MESH_AXIS = "runs"
 
@@ -280,7 +280,7 @@ def build_farm(cfg: SweepConfig, env: Any = None,
     if key in _CACHE:
         return dataclasses.replace(_CACHE[key], cfg=cfg)
     if env is None:
-        import mjx_env
+        from bottlefarm import mjx_env
 
         env = mjx_env.make(cfg.env, **task_overrides(cfg))
     sharding = make_sharding(devices)

@@ -19,8 +19,8 @@ from typing import Any
 import jax
 import numpy as np
 
-from train import results as R
-from train.sweep import SweepConfig, dr_ranges, load_sweep, save_resolved
+from bottlefarm.train import results as R
+from bottlefarm.train.sweep import SweepConfig, dr_ranges, load_sweep, save_resolved
 
 REWARD_KEY = "rollout/ep_rew_mean"
 
@@ -114,7 +114,7 @@ def run_sweep(cfg: SweepConfig, *, resume: bool = False, env: Any = None, show_p
                   f"{cfg.n_updates} updates); nothing to train", file=sys.stderr)
             return {**status, "this_call": {"compile_s": 0.0, "train_s": 0.0, "wall_s": 0.0,
                                             "env_steps": 0, "env_steps_per_s": None}}
-    from train import farm as F  # JAX and the env only after the config and folder checks
+    from bottlefarm.train import farm as F  # JAX and the env only after the config and folder checks
 
     farm = F.build_farm(cfg, env=env)
     writer = F.is_writer()

@@ -10,7 +10,7 @@ import flax.struct
 import jax
 import jax.numpy as jnp
 
-from train import networks
+from bottlefarm.train import networks
 
 
 @flax.struct.dataclass

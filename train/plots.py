@@ -19,7 +19,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from train.results import read_metrics
+from bottlefarm.train.results import read_metrics
 
 REWARD, LENGTH, SUCCESS = "rollout/ep_rew_mean", "rollout/ep_len_mean", "rollout/success_rate"
 

@@ -21,8 +21,8 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from train import losses, networks, rollout
-from train.config import PPOConfig, PPOHParams
+from bottlefarm.train import losses, networks, rollout
+from bottlefarm.train.config import PPOConfig, PPOHParams
 
 
 class Env(Protocol):

@@ -24,7 +24,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from train import networks
+from bottlefarm.train import networks
 
 FIRST_COLUMNS = ("run", "update", "env_steps", "failed")
 

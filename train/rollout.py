@@ -17,7 +17,7 @@ import flax.struct
 import jax
 import jax.numpy as jnp
 
-from train import losses, networks
+from bottlefarm.train import losses, networks
 
 
 @flax.struct.dataclass

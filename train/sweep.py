@@ -25,8 +25,8 @@ from typing import Any
 
 import yaml
 
-from bottlefarm.keyvalue import load_yaml
-from train.config import PPOConfig
+from bottlefarm.train.keyvalue import load_yaml
+from bottlefarm.train.config import PPOConfig
 
 ENV_NAMES = ("unscrew", "unscrew_thread")  # mjx_env.ENV_NAMES, without importing the env
 
@@ -198,7 +198,7 @@ def _check_run_ranges(cfg: SweepConfig, name: str) -> None:
 
 
 def _task_config(overrides: Mapping[str, Any]):
-    from mjx_env import task  # pure Python and NumPy: no JAX import, no compile
+    from bottlefarm.mjx_env import task  # pure Python and NumPy: no JAX import, no compile
 
     return task.make_task_config(**dict(overrides))
 

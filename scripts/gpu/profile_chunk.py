@@ -11,16 +11,16 @@ import json
 import sys
 import time
 
-from mjx_env import xla
+from bottlefarm.mjx_env import xla
 
 xla.prepare_jax()
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from train import farm as F
-from train import ppo, rollout
-from train.sweep import load_sweep
+from bottlefarm.train import farm as F
+from bottlefarm.train import ppo, rollout
+from bottlefarm.train.sweep import load_sweep
 
 cfg = load_sweep(sys.argv[1], ["out=/tmp/profile_chunk", *sys.argv[3:]])
 farm = F.build_farm(cfg)

@@ -6,14 +6,14 @@ this 2-core CPU (paper_kinematic, session 5, then one chunk program): init trace
 compile 6.0 s; chunk trace 7.7 s, compile 24.2 s."""
 import sys
 import time
-from mjx_env import xla
+from bottlefarm.mjx_env import xla
 xla.prepare_jax()
 import jax
 def lap(msg, t=[time.perf_counter()]):
     now = time.perf_counter(); print(f"{msg:28s} {now - t[0]:6.2f} s", flush=True); t[0] = now
 jax.numpy.ones(1).block_until_ready(); lap("jax backend")
-from train import farm as F
-from train.sweep import load_sweep
+from bottlefarm.train import farm as F
+from bottlefarm.train.sweep import load_sweep
 lap("imports")
 cfg = load_sweep(sys.argv[1], ["out=/tmp/x"])
 farm = F.build_farm(cfg); lap("build_farm (env make)")

@@ -11,8 +11,8 @@ v0 316 ms per control step, fixonly 229, nofric 264, nolim 290; the lean scene ~
 import json, os, sys, time
 import jax, jax.numpy as jnp, mujoco
 from mujoco import mjx
-from assets import constants as C, scenes
-import mjx_env
+from bottlefarm.assets import constants as C, scenes
+from bottlefarm import mjx_env
 
 N = int(sys.argv[1]) if len(sys.argv) > 1 else 16384
 OUT = os.environ.get("OUT", "/tmp")

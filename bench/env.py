@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 from mujoco import mjx
 
-import mjx_env
+from bottlefarm import mjx_env
 
 
 def _time(fn, args, n_steps):

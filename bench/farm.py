@@ -26,14 +26,14 @@ from typing import Any
 
 import numpy as np
 
-from train.sweep import SweepConfig, load_sweep, task_overrides
+from bottlefarm.train.sweep import SweepConfig, load_sweep, task_overrides
 
 
 def time_farm(cfg: SweepConfig) -> dict[str, Any]:
     """Compile and train the sweep's farm; seconds, env steps/s and the final mean reward."""
     import jax
 
-    from train import farm as F
+    from bottlefarm.train import farm as F
 
     t0 = time.perf_counter()
     farm = F.build_farm(cfg)
@@ -78,7 +78,7 @@ def _devices() -> dict[str, Any]:
 def train_farm(cfg: SweepConfig) -> dict[str, Any]:
     """`bottlefarm train` of the sweep into `cfg.out_dir` (metrics, checkpoints), timed from
     its status.json: the same programs as `time_farm`, plus the per-chunk result writes."""
-    from train.loop import run_sweep
+    from bottlefarm.train.loop import run_sweep
 
     status = run_sweep(cfg)
     call = status["this_call"]
@@ -99,7 +99,7 @@ def _sb3_worker(env_name: str, overrides: dict, ppo: dict, steps: int, seed: int
     import torch
     from stable_baselines3 import PPO
 
-    import mjx_env
+    from bottlefarm import mjx_env
 
     torch.set_num_threads(1)
     env = mjx_env.make_gym(env_name, **overrides)
