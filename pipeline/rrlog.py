@@ -24,20 +24,12 @@ Entity layout (world = the robot's base frame `base_footprint`; the base is fixe
     relative_angle            Scalars (rad)
     gripper_z                 Scalars (m)
 
-The robot: rerun 0.41 loads URDFs itself (`rerun.urdf.UrdfTree`). It logs every link's visual
-meshes once (static, embedded in the file) and each joint's origin as a static named-frame
-transform (`parent_frame=<parent link>`, `child_frame=<child link>`) on `robot/tf_static`. A pose
-over time is a `Transform3D` with the same named `child_frame`, logged on one entity per link
-(rerun requires a child frame's temporal transforms to stay on one entity): `robot()` takes link
-poses (from any FK), `joints()` / `robot_q()` joint values (URDF joint semantics in NumPy; the
-tests check them against rerun's `UrdfJoint.compute_transform` and Pinocchio's FK). The poses
-are batched and sent with `send_columns` (see `transform_batch`). The URDF root frame
-`base_footprint` is attached to the root entity frame `tf#/` by a static identity, so the camera,
-points and paths (logged in entity-path frames) and the robot share one world.
+The robot entities are `pipeline.rrrobot`'s; the `rerun` CLI calls (`rrd optimize` at close)
+are `pipeline.rrcli`'s.
 
-Image coordinates: rerun puts pixel centres at +0.5 (pixel (0, 0) covers [0, 1) x [0, 1);
-rerun issue #3896), OpenCV and `pipeline.camera` at integers. This module shifts the principal
-point and the centroids by +0.5 px; an ROI (x, y, w, h) of whole pixels needs no shift.
+Image coordinates: rerun puts pixel centres at +0.5 (pixel (0, 0) covers [0, 1) x [0, 1)),
+OpenCV and `pipeline.camera` at integers. This module shifts the principal point and the
+centroids by +0.5 px; an ROI (x, y, w, h) of whole pixels needs no shift.
 
 Environment:
 
@@ -45,24 +37,15 @@ Environment:
   GL driver) and tees the stream to it and to the file; if the viewer never comes up, `close()`
   warns after 10 s and the file is still complete.
 - `RERUN=off` disables rerun globally (rerun's own switch, read when a recording is created):
-  no file is written and every call here is a cheap no-op. It does *not* only turn off analytics.
-- Analytics (rerun 0.41 has no `RERUN_ANALYTICS` variable): the viewer and the `rerun` CLI record
-  usage events (sent later to rerun's PostHog) unless `rerun analytics disable` was run once on
-  the machine (it writes `~/.config/rerun/analytics.json`) or the variable `CI` is set (any
-  value). The SDK writing a file recorded no events here. The tests set `CI=1`.
+  no file is written and every call here is a cheap no-op. It does *not* only turn off analytics
+  (see `pipeline.rrcli` for those).
 """
 
 from __future__ import annotations
 
-import dataclasses
-import os
 import pathlib
-import subprocess
-import sys
-import tempfile
 import uuid
 import warnings
-import xml.etree.ElementTree as ET
 from collections.abc import Mapping
 from typing import Protocol
 
@@ -70,13 +53,10 @@ import numpy as np
 import rerun as rr
 
 from bottlefarm.assets import constants as C
-from bottlefarm.assets import urdf as urdf_assets
+from bottlefarm.pipeline.rrcli import optimize_rrd
+from bottlefarm.pipeline.rrrobot import SIM_TIMELINE, STEP_TIMELINE, RobotView, as_pose
 
 APP_ID = "bottlefarm_full_task"
-SIM_TIMELINE = "sim"
-STEP_TIMELINE = "step"
-ROBOT_PREFIX = "robot"
-ROOT_FRAME = "tf#/"  # the implicit frame of the root entity path "/": the world (= base)
 MASK_CLASS_BODY = 1
 
 
@@ -89,139 +69,6 @@ class Intrinsics(Protocol):
     fy: float
     cx: float
     cy: float
-
-
-def _as_pose(T: np.ndarray, what: str) -> np.ndarray:
-    T = np.asarray(T, dtype=np.float64)
-    if T.shape != (4, 4):
-        raise ValueError(f"{what}: expected a 4x4 homogeneous transform, got shape {T.shape}")
-    return T
-
-
-def relative_pose(T_world_parent: np.ndarray, T_world_child: np.ndarray) -> np.ndarray:
-    """T_parent_child = T_world_parent^-1 @ T_world_child, both [4, 4] rigid transforms."""
-    R, p = T_world_parent[:3, :3], T_world_parent[:3, 3]
-    inv = np.eye(4)
-    inv[:3, :3] = R.T
-    inv[:3, 3] = -R.T @ p
-    return inv @ T_world_child
-
-
-def _transform(T: np.ndarray, **frames: str) -> rr.Transform3D:
-    return rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3], **frames)
-
-
-def rerun_cli(*args: str, timeout_s: float = 120.0) -> subprocess.CompletedProcess:
-    """Run the `rerun` CLI of this environment (next to the interpreter, else `python -m
-    rerun`) with `CI=1`, which keeps this background use out of rerun's usage analytics."""
-    exe = pathlib.Path(sys.executable).with_name("rerun")
-    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "rerun"]
-    return subprocess.run([*cmd, *args], capture_output=True, env={**os.environ, "CI": "1"},
-                          timeout=timeout_s)
-
-
-def optimize_rrd(path: pathlib.Path) -> bool:
-    """Rewrite `path` in place with `rerun rrd optimize` (chunks compacted, data unchanged);
-    on failure warn and keep the file as written. Returns whether it was rewritten."""
-    path = pathlib.Path(path)
-    tmp = path.with_name(path.name + ".opt")
-    try:
-        out = rerun_cli("rrd", "optimize", str(path))
-        if out.returncode != 0 or not out.stdout:
-            raise RuntimeError(out.stderr.decode(errors="replace").strip().splitlines()[-1:])
-        tmp.write_bytes(out.stdout)
-        os.replace(tmp, path)
-        return True
-    except (OSError, RuntimeError, subprocess.TimeoutExpired) as err:
-        tmp.unlink(missing_ok=True)
-        warnings.warn(f"rerun rrd optimize {path} failed ({err}); kept the file as written "
-                      f"(rerun 0.41's viewer may then show no robot)", stacklevel=2)
-        return False
-
-
-def write_urdf(directory: pathlib.Path, collision_geometry: bool = False) -> pathlib.Path:
-    """Write the mended TIAGo++ URDF (`assets.urdf`, absolute mesh paths) for rerun's loader.
-
-    Without `collision_geometry` the `<collision>` elements are dropped: rerun would embed every
-    collision mesh too (about 5 of 11.5 MiB uncompressed), and the viewer hides them by default.
-    """
-    root = ET.fromstring(urdf_assets.tiago_urdf_string(with_mujoco_tag=False))
-    if not collision_geometry:
-        for link in root.findall("link"):
-            for col in link.findall("collision"):
-                link.remove(col)
-    path = pathlib.Path(directory) / "tiago_dual.urdf"
-    path.write_text(ET.tostring(root, encoding="unicode"))
-    return path
-
-
-def _cross_matrix(v: np.ndarray) -> np.ndarray:
-    x, y, z = v
-    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
-
-
-def _axis_rotation(axis: np.ndarray, angle_rad: float) -> np.ndarray:
-    """Rodrigues: the rotation by `angle_rad` about the unit vector `axis` [3]."""
-    K = _cross_matrix(axis)
-    return np.eye(3) + np.sin(angle_rad) * K + (1.0 - np.cos(angle_rad)) * (K @ K)
-
-
-def _rpy_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    """URDF `rpy`: R = Rz(yaw) Ry(pitch) Rx(roll)."""
-    ex, ey, ez = np.eye(3)
-    return _axis_rotation(ez, yaw) @ _axis_rotation(ey, pitch) @ _axis_rotation(ex, roll)
-
-
-def quat_xyzw(R: np.ndarray) -> np.ndarray:
-    """Unit quaternions (x, y, z, w) [N, 4] of rotation matrices [N, 3, 3] (Shepperd's method)."""
-    R = np.asarray(R, dtype=np.float64).reshape(-1, 3, 3)
-    m = {(i, j): R[:, i, j] for i in range(3) for j in range(3)}
-    tr = m[0, 0] + m[1, 1] + m[2, 2]
-    # Candidate k is exact where its 4*q_k^2 = K[k] is the largest (no cancellation).
-    K = np.stack([1 + tr, 1 + 2 * m[0, 0] - tr, 1 + 2 * m[1, 1] - tr, 1 + 2 * m[2, 2] - tr], axis=1)
-    wx, wy, wz = m[2, 1] - m[1, 2], m[0, 2] - m[2, 0], m[1, 0] - m[0, 1]
-    xy, xz, yz = m[0, 1] + m[1, 0], m[0, 2] + m[2, 0], m[1, 2] + m[2, 1]
-    cand = np.stack(
-        [
-            np.stack([wx, wy, wz, K[:, 0]], axis=1),
-            np.stack([K[:, 1], xy, xz, wx], axis=1),
-            np.stack([xy, K[:, 2], yz, wy], axis=1),
-            np.stack([xz, yz, K[:, 3], wz], axis=1),
-        ],
-        axis=1,
-    )  # [N, 4 candidates, xyzw], each = 4 q_k q
-    best = np.argmax(K, axis=1)
-    q = cand[np.arange(len(R)), best]
-    return q / np.linalg.norm(q, axis=1, keepdims=True)
-
-
-@dataclasses.dataclass(frozen=True)
-class _Joint:
-    """One URDF joint: T_parent_child(q) = T_origin @ motion(q) (URDF joint semantics)."""
-
-    parent: str
-    child: str
-    kind: str  # revolute, continuous, prismatic, fixed, ...
-    axis: np.ndarray  # [3], unit, in the child (joint) frame
-    origin: np.ndarray  # [4, 4]
-
-    @classmethod
-    def from_urdf(cls, joint: "rr.urdf.UrdfJoint") -> "_Joint":
-        origin = np.eye(4)
-        origin[:3, :3] = _rpy_matrix(*joint.origin_rpy)
-        origin[:3, 3] = joint.origin_xyz
-        axis = np.asarray(joint.axis, dtype=np.float64)
-        norm = np.linalg.norm(axis)
-        return cls(joint.parent_link, joint.child_link, joint.joint_type, axis / norm if norm > 0 else axis, origin)
-
-    def transform(self, value: float) -> np.ndarray:
-        """T_parent_child [4, 4] at joint value `value` (rad or m)."""
-        T = self.origin.copy()
-        if self.kind in ("revolute", "continuous"):
-            T[:3, :3] = self.origin[:3, :3] @ _axis_rotation(self.axis, value)
-        elif self.kind == "prismatic":
-            T[:3, 3] = self.origin[:3, 3] + self.origin[:3, :3] @ (self.axis * value)
-        return T
 
 
 class RunLogger:
@@ -246,28 +93,20 @@ class RunLogger:
         Args:
             path: the `.rrd` file to write (its directory is created).
             spawn: also start a rerun viewer and stream to it (needs a display).
-            robot_model: log the TIAGo++ URDF (meshes, about 3.5 MiB in the file) once.
-            collision_geometry: keep the URDF's collision meshes too (about 2x the size).
+            robot_model: log the TIAGo++ URDF (its visual meshes, embedded in the file) once.
+            collision_geometry: keep the URDF's collision meshes too (nearly twice the file).
             jpeg_quality: compress RGB images to JPEG at this quality (None: raw, lossless).
             transform_batch: robot poses are sent every this many `robot`/`joints` calls (and
                 at `close`); 1 sends each at once (a live viewer lags less, logging is slower).
             optimize: at `close`, rewrite the file with `rerun rrd optimize` (compacted chunks,
-                same data). rerun 0.41's viewer loads a full run's file as written only
-                partly ("lazy load failed"): its 3D view then shows no robot; the optimized
-                file shows the whole scene.
+                same data; `pipeline.rrcli.optimize_rrd` says why rerun 0.41's viewer needs it).
         """
         self.rrd_path = pathlib.Path(path)
         self.jpeg_quality = jpeg_quality
         self.rec = rr.RecordingStream(app_id, recording_id=uuid.uuid4())
         self.enabled = rr.is_enabled(self.rec)
         self._stage_names: list[str] = []
-        self._urdf_tree: rr.urdf.UrdfTree | None = None
-        self._joints: dict[str, _Joint] = {}
-        self._parent_link: dict[str, str] = {}
-        self._root_link = ""
-        self.transform_batch = transform_batch
-        self._tf_rows: dict[tuple[str, bool], list] = {}
-        self._tf_calls = 0
+        self._robot: RobotView | None = None
         self._closed = False
         self._spawned = spawn
         self._optimize = optimize
@@ -279,11 +118,13 @@ class RunLogger:
             self.rec.set_sinks(rr.FileSink(str(self.rrd_path)), rr.GrpcSink())
         else:
             self.rec.save(self.rrd_path)
-        self._log_static(robot_model, collision_geometry)
+        self._log_static()
+        if robot_model:
+            self._robot = RobotView(self.rec, self.rrd_path.parent, collision_geometry, transform_batch)
 
     # --- setup -------------------------------------------------------------------------------
 
-    def _log_static(self, robot_model: bool, collision_geometry: bool) -> None:
+    def _log_static(self) -> None:
         rec = self.rec
         rec.log("/", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         rec.log(
@@ -299,27 +140,6 @@ class RunLogger:
             rec.log(f"action/dtheta_{side}", rr.SeriesLines(names=f"dtheta {side} (rad)"), static=True)
         rec.log("relative_angle", rr.SeriesLines(names="relative angle (rad)"), static=True)
         rec.log("gripper_z", rr.SeriesLines(names="gripper z (m)"), static=True)
-        if robot_model:
-            self._log_urdf(collision_geometry)
-
-    def _log_urdf(self, collision_geometry: bool) -> None:
-        # rerun's loader reads the file (and the meshes it names) while logging; the meshes are
-        # embedded in the recording, so the temporary URDF can go right after.
-        with tempfile.TemporaryDirectory(prefix=f".{self.rrd_path.stem}_urdf_", dir=self.rrd_path.parent) as tmp:
-            urdf_path = write_urdf(pathlib.Path(tmp), collision_geometry)
-            tree = rr.urdf.UrdfTree.from_file_path(
-                urdf_path, ROBOT_PREFIX, static_transform_entity_path=f"{ROBOT_PREFIX}/tf_static"
-            )
-            tree.log_urdf_to_recording(self.rec)
-        self._urdf_tree = tree
-        self._joints = {j.name: _Joint.from_urdf(j) for j in tree.joints()}
-        self._parent_link = {j.child: j.parent for j in self._joints.values()}
-        self._root_link = tree.root_link().name
-        self.rec.log(
-            f"{ROBOT_PREFIX}/root",
-            rr.Transform3D(parent_frame=ROOT_FRAME, child_frame=self._root_link),
-            static=True,
-        )
 
     def _at(self, t: float, step: int | None) -> None:
         self.rec.reset_time()
@@ -375,7 +195,8 @@ class RunLogger:
         if depth.shape != (H, W):
             raise ValueError(f"depth: expected [{H}, {W}] metres (intrinsics), got {depth.shape}")
         self._at(t, step)
-        self.rec.log("camera", _transform(_as_pose(T_base_cam, "T_base_cam")))
+        T = as_pose(T_base_cam, "T_base_cam")
+        self.rec.log("camera", rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
         pinhole = rr.Pinhole(
             focal_length=[intrinsics.fx, intrinsics.fy],
             principal_point=[intrinsics.cx + 0.5, intrinsics.cy + 0.5],
@@ -447,20 +268,7 @@ class RunLogger:
         """
         if not self.enabled:
             return
-        self._need_urdf("robot")
-        unknown = sorted(set(link_transforms) - set(self._parent_link))
-        if unknown:
-            raise KeyError(f"robot(): not links of the URDF below its root: {unknown}. Use URDF link names.")
-        poses = {k: _as_pose(v, f"link_transforms[{k!r}]") for k, v in link_transforms.items()}
-        for link, T in poses.items():
-            parent = self._parent_link[link]
-            if parent in poses:
-                self._queue_transform(link, parent, relative_pose(poses[parent], T), t, step)
-            else:
-                self._queue_transform(link, self._root_link, T, t, step)
-        self._tf_calls += 1
-        if self._tf_calls >= self.transform_batch:
-            self._flush_transforms()
+        self._need_urdf("robot").poses(t, step, link_transforms)
 
     def joints(self, t: float, joint_values: Mapping[str, float], *, step: int | None = None) -> None:
         """Log joint values ({URDF joint name: rad or m}): each child link relative to its parent.
@@ -469,15 +277,7 @@ class RunLogger:
         """
         if not self.enabled:
             return
-        self._need_urdf("joints")
-        for name, value in joint_values.items():
-            joint = self._joints.get(name)
-            if joint is None:
-                raise KeyError(f"joints(): {name!r} is not a joint of the URDF")
-            self._queue_transform(joint.child, joint.parent, joint.transform(float(value)), t, step)
-        self._tf_calls += 1
-        if self._tf_calls >= self.transform_batch:
-            self._flush_transforms()
+        self._need_urdf("joints").joint_values(t, step, joint_values)
 
     def robot_q(self, t: float, q: np.ndarray, *, step: int | None = None) -> None:
         """Log a Pinocchio configuration q [nq] of `pipeline.kinematics` (torso, head, both arms)."""
@@ -491,33 +291,10 @@ class RunLogger:
             raise ValueError(f"robot_q(): expected q [{kin.model.nq}] (pipeline.kinematics), got {q.shape}")
         self.joints(t, {name: q[i] for name, i in kin.q_index.items()}, step=step)
 
-    def _need_urdf(self, what: str) -> None:
-        if self._urdf_tree is None:
+    def _need_urdf(self, what: str) -> RobotView:
+        if self._robot is None:
             raise RuntimeError(f"{what}(): this RunLogger was made with robot_model=False; there is no URDF to move")
-
-    def _queue_transform(self, link: str, parent: str, T: np.ndarray, t: float, step: int | None) -> None:
-        # One `log` call costs about 0.4 ms in rerun 0.41 (17 joints: 7 ms a step); rows are
-        # batched per link and sent with `send_columns` (about 1 ms for 64 rows).
-        rows = self._tf_rows.setdefault((link, step is not None), [])
-        rows.append((float(t), step, T[:3, 3].copy(), T[:3, :3].copy(), parent))
-
-    def _flush_transforms(self) -> None:
-        for (link, has_step), rows in self._tf_rows.items():
-            if not rows:
-                continue
-            indexes = [rr.TimeColumn(SIM_TIMELINE, duration=[r[0] for r in rows])]
-            if has_step:
-                indexes.append(rr.TimeColumn(STEP_TIMELINE, sequence=[int(r[1]) for r in rows]))
-            # Quaternions: rerun converts a mat3x3 column row by row in Python (3x slower).
-            columns = rr.Transform3D.columns(
-                translation=np.stack([r[2] for r in rows]),
-                quaternion=quat_xyzw(np.stack([r[3] for r in rows])),
-                parent_frame=[r[4] for r in rows],
-                child_frame=[link] * len(rows),
-            )
-            self.rec.send_columns(f"{ROBOT_PREFIX}/links/{link}", indexes=indexes, columns=columns)
-        self._tf_rows.clear()
-        self._tf_calls = 0
+        return self._robot
 
     # --- paths -------------------------------------------------------------------------------
 
@@ -594,7 +371,8 @@ class RunLogger:
         self._closed = True
         if not self.enabled:
             return
-        self._flush_transforms()
+        if self._robot is not None:
+            self._robot.flush()
         if self._spawned:
             # A viewer that never came up (no display) would make an unbounded flush hang.
             try:

@@ -1,4 +1,4 @@
-"""`pipeline.rrlog`: a tiny synthetic run, read back offline with rerun's own CLI.
+"""`pipeline.rrlog` (with `rrrobot`, `rrcli`): a tiny synthetic run, read back offline with rerun's own CLI.
 
 conftest.py sets `RERUN=off`, which switches rerun's recordings off altogether (not only its
 analytics); these tests turn it back on. `CI=1` keeps the `rerun` CLI from recording analytics.
@@ -11,7 +11,9 @@ import pathlib
 import re
 import subprocess
 import tempfile
+import warnings
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -39,21 +41,18 @@ def rerun_on(monkeypatch):
 
 
 def _rerun_cli(*args: str) -> subprocess.CompletedProcess:
-    from bottlefarm.pipeline import rrlog
+    from bottlefarm.pipeline import rrcli
 
-    out = rrlog.rerun_cli(*args, timeout_s=60)
+    out = rrcli.rerun_cli(*args, timeout_s=60)
     return subprocess.CompletedProcess(out.args, out.returncode, out.stdout.decode(errors="replace"),
                                        out.stderr.decode(errors="replace"))
 
 
 def _quat_matrix(x, y, z, w) -> np.ndarray:
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
+    """[3, 3] rotation of a unit quaternion (x, y, z, w), by MuJoCo (independent of Pinocchio's Eigen)."""
+    mat = np.zeros(9)
+    mujoco.mju_quat2Mat(mat, np.array([w, x, y, z], dtype=np.float64))
+    return mat.reshape(3, 3)
 
 
 @pytest.fixture(scope="module")
@@ -164,10 +163,9 @@ def test_run_rrd_verifies_and_lists_entities(tmp_path, rerun_on, kin):
 
 
 def test_close_optimizes_the_file_keeping_its_entities(tmp_path, rerun_on, kin):
-    # rerun 0.41's viewer showed no robot for a full run's file as written ("lazy load
-    # failed") and the whole scene for the same file after `rerun rrd optimize` (headless
-    # screenshots); the rewrite must keep every entity and leave no temporary file.
-    from bottlefarm.pipeline import rrlog
+    # The rewrite that lets rerun 0.41's viewer load the whole scene must keep every entity and
+    # leave no temporary file; a file it cannot read stays as it was, with a warning.
+    from bottlefarm.pipeline import rrcli
 
     raw, opt = tmp_path / "raw.rrd", tmp_path / "opt.rrd"
     _synthetic_run(raw, kin, optimize=False)
@@ -184,23 +182,24 @@ def test_close_optimizes_the_file_keeping_its_entities(tmp_path, rerun_on, kin):
     bad = tmp_path / "not_an.rrd"
     bad.write_bytes(b"not a recording")
     with pytest.warns(UserWarning, match="kept the file as written"):
-        assert rrlog.optimize_rrd(bad) is False
+        assert rrcli.optimize_rrd(bad) is False
     assert bad.read_bytes() == b"not a recording"
 
 
 def test_link_poses_match_rerun_urdf_joints(kin):
-    """Pinocchio FK, made parent-relative as `robot()` logs it, equals rerun's own URDF joint model."""
-    from bottlefarm.pipeline import rrlog
+    """Pinocchio FK, made parent-relative as `robot()` logs it, equals rerun's own URDF joint model
+    (what `joints()` logs), so both ways of moving the robot show the same pose."""
+    from bottlefarm.pipeline import rrrobot
 
     q = kin.q_from_named(C.PRE_UNSCREW_POSE)
     with tempfile.TemporaryDirectory() as tmp:
-        tree = rr.urdf.UrdfTree.from_file_path(rrlog.write_urdf(pathlib.Path(tmp)))
+        tree = rr.urdf.UrdfTree.from_file_path(rrrobot.write_urdf(pathlib.Path(tmp)))
     for name, i in kin.q_index.items():
         joint = tree.get_joint_by_name(name)
         ref = joint.compute_transform(q[i], clamp=False)
         t_ref = np.array(ref.translation.as_arrow_array().to_pylist()[0])
         R_ref = _quat_matrix(*ref.quaternion.as_arrow_array().to_pylist()[0])
-        rel = rrlog.relative_pose(
+        rel = rrrobot.relative_pose(
             kin.frame_pose(q, joint.parent_link).homogeneous, kin.frame_pose(q, joint.child_link).homogeneous
         )
         np.testing.assert_allclose(rel[:3, 3], t_ref, atol=1e-5, err_msg=name)
@@ -232,34 +231,43 @@ def test_bad_inputs_say_what_was_expected(tmp_path, rerun_on):
             log.robot(0.0, {"arm_right_1_link": np.eye(4)})
 
 
-def test_joint_model_matches_rerun_compute_transform():
-    """`joints()`' NumPy URDF joints equal rerun's own `UrdfJoint.compute_transform` (all joint types)."""
+def test_joints_past_their_limits_are_logged_unclamped_and_unknown_ones_refused(tmp_path, rerun_on, kin):
     from bottlefarm.pipeline import rrlog
 
-    with tempfile.TemporaryDirectory() as tmp:
-        tree = rr.urdf.UrdfTree.from_file_path(rrlog.write_urdf(pathlib.Path(tmp)))
-    rng = np.random.default_rng(1)
-    kinds = set()
-    for urdf_joint in tree.joints():
-        joint = rrlog._Joint.from_urdf(urdf_joint)
-        kinds.add(joint.kind)
-        value = float(rng.uniform(-1.0, 1.0)) if joint.kind != "prismatic" else float(rng.uniform(0.0, 0.04))
-        ref = urdf_joint.compute_transform(value, clamp=False)
-        T = joint.transform(value)
-        np.testing.assert_allclose(T[:3, 3], ref.translation.as_arrow_array().to_pylist()[0], atol=1e-5)
-        R_ref = _quat_matrix(*ref.quaternion.as_arrow_array().to_pylist()[0])
-        np.testing.assert_allclose(T[:3, :3], R_ref, atol=1e-5, err_msg=urdf_joint.name)
-    assert {"revolute", "prismatic", "fixed"} <= kinds
+    with rrlog.RunLogger(tmp_path / "limits.rrd", transform_batch=1, optimize=False) as log:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # rerun warns when it clamps a value
+            log.joints(0.0, {"arm_right_2_joint": 10.0, "torso_lift_joint": 1.0}, step=0)
+        with pytest.raises(KeyError, match="'no_such_joint' is not a joint"):
+            log.joints(0.1, {"no_such_joint": 0.0})
+        with pytest.raises(KeyError, match="not links of the URDF"):
+            log.robot(0.1, {"no_such_link": np.eye(4)})
+
+
+def test_relative_pose_inverts_the_parent():
+    from bottlefarm.pipeline import rrrobot
+
+    rng = np.random.default_rng(3)
+
+    def random_pose():
+        q = rng.normal(size=4)
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = _quat_matrix(*q / np.linalg.norm(q)), rng.normal(size=3)
+        return T
+
+    A, B = random_pose(), random_pose()
+    np.testing.assert_allclose(A @ rrrobot.relative_pose(A, B), B, atol=1e-12)
 
 
 def test_quat_xyzw_round_trips_including_half_turns():
-    from bottlefarm.pipeline import rrlog
+    from bottlefarm.pipeline import rrrobot
 
     rng = np.random.default_rng(2)
     axes = rng.normal(size=(200, 3))
     axes /= np.linalg.norm(axes, axis=1, keepdims=True)
     angles = np.concatenate([rng.uniform(-np.pi, np.pi, 150), np.full(50, np.pi)])  # half turns: w = 0
-    R = np.stack([rrlog._axis_rotation(a, th) for a, th in zip(axes, angles)])
-    q = rrlog.quat_xyzw(R)
+    R = np.stack([_quat_matrix(*(np.sin(th / 2) * a), np.cos(th / 2)) for a, th in zip(axes, angles)])
+    q = rrrobot.quat_xyzw(R)
+    assert q.shape == (200, 4)
     back = np.stack([_quat_matrix(*qi) for qi in q])
     np.testing.assert_allclose(back, R, atol=1e-12)
