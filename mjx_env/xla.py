@@ -1,19 +1,20 @@
 """Process-wide JAX settings that must be in place before JAX is first imported.
 
 jax 0.10's CPU backend can deadlock in vmapped MJX steps (a `device_get` that never returns,
-seen from 64 worlds up with joint frictionloss; FACTS.md) unless XLA's concurrency-optimized
-CPU scheduler is off. `prepare_jax()` adds that flag to `XLA_FLAGS` (keeping any flags already
-there, e.g. GPU ones; it only touches the CPU backend) and defaults `MUJOCO_GL` to EGL for
-offscreen rendering where libEGL is installed. Every entry point calls it: `bottlefarm`,
-`mjx_env.make`, the tests.
+from 64 worlds up with joint frictionloss) unless XLA's concurrency-optimized CPU scheduler is
+off. `prepare_jax()` adds that flag to `XLA_FLAGS` (keeping any flags already there, e.g. GPU
+ones; it only touches the CPU backend) and sets the `MUJOCO_GL` default
+(`assets.gl.default_mujoco_gl`: EGL where libEGL is installed). Every entry point calls it:
+`bottlefarm`, `mjx_env.make`, the tests.
 """
 
 from __future__ import annotations
 
-import ctypes.util
 import os
 import sys
 import warnings
+
+from bottlefarm.assets.gl import default_mujoco_gl
 
 CPU_SCHEDULER_FLAG = "--xla_cpu_enable_concurrency_optimized_scheduler=false"
 
@@ -21,8 +22,7 @@ CPU_SCHEDULER_FLAG = "--xla_cpu_enable_concurrency_optimized_scheduler=false"
 def prepare_jax() -> bool:
     """Set the flags above unless JAX is already imported (then warn if the CPU flag is
     missing: it can no longer take effect). Returns True when the flags are in effect."""
-    if "MUJOCO_GL" not in os.environ and ctypes.util.find_library("EGL"):
-        os.environ["MUJOCO_GL"] = "egl"  # without libEGL, mujoco's import would fail on it
+    default_mujoco_gl()
     flags = os.environ.get("XLA_FLAGS", "")
     has_flag = "xla_cpu_enable_concurrency_optimized_scheduler" in flags
     if "jax" in sys.modules:

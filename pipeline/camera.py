@@ -10,9 +10,9 @@ Conventions (paper Fig. 5, "obtain positions"):
 - Depth is planar (the optical-frame z of the surface point, metres), as an RGB-D sensor
   reports it; MuJoCo's depth rendering gives exactly that.
 
-MuJoCo reads `MUJOCO_GL` once, when it is first imported: set `MUJOCO_GL=egl` (Mesa's EGL
-renders on the CPU, FACTS.md) before anything imports mujoco. This module sets it as a default
-for the case where it is imported first.
+MuJoCo reads `MUJOCO_GL` once, when it is first imported; this module sets the project's
+default (`assets.gl.default_mujoco_gl`: EGL, which Mesa renders on the CPU, where libEGL is
+installed) for the case where it is imported first.
 """
 
 from __future__ import annotations
@@ -21,7 +21,9 @@ import dataclasses
 import math
 import os
 
-os.environ.setdefault("MUJOCO_GL", "egl")
+from bottlefarm.assets.gl import default_mujoco_gl
+
+default_mujoco_gl()  # before mujoco's import, which reads MUJOCO_GL
 
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
@@ -55,7 +57,7 @@ class CameraIntrinsics:
     """Principal point row, px."""
 
     @classmethod
-    def from_model(cls, model: mujoco.MjModel, camera: str = C.HEAD_CAMERA) -> "CameraIntrinsics":
+    def from_model(cls, model: mujoco.MjModel, camera: str = C.HEAD_CAMERA) -> CameraIntrinsics:
         """Intrinsics that match what MuJoCo renders for `camera` (square pixels).
 
         fy = (H / 2) / tan(fovy / 2). MuJoCo's principal point is the image centre, which in
@@ -112,7 +114,7 @@ class HeadCamera:
     """
 
     def __init__(self, model: mujoco.MjModel, camera: str = C.HEAD_CAMERA, shadows: bool = True):
-        """`shadows=False` renders about 4x faster on llvmpipe (0.12 s vs 0.45 s a frame here)."""
+        """`shadows=False` skips the shadow pass, the costliest part of a frame on llvmpipe (Mesa's CPU GL)."""
         self.model = model
         self.camera = camera
         self.shadows = shadows
@@ -155,7 +157,7 @@ class HeadCamera:
     def close(self) -> None:
         self._renderer.close()
 
-    def __enter__(self) -> "HeadCamera":
+    def __enter__(self) -> HeadCamera:
         return self
 
     def __exit__(self, *exc) -> None:

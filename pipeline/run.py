@@ -11,12 +11,13 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 import pathlib
 import time
 from typing import Any
 
-os.environ.setdefault("MUJOCO_GL", "egl")
+from bottlefarm.assets.gl import default_mujoco_gl
+
+default_mujoco_gl()  # before mujoco's import, which reads MUJOCO_GL
 
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
@@ -24,8 +25,8 @@ import numpy as np  # noqa: E402
 from bottlefarm.assets import constants as C  # noqa: E402
 from bottlefarm.assets import ids as I  # noqa: E402
 from bottlefarm.assets import robot, scenes  # noqa: E402
-from bottlefarm.pipeline import grasp, kinematics, motion, perception, pick, unscrew  # noqa: E402
 from bottlefarm.pipeline import camera as cam  # noqa: E402
+from bottlefarm.pipeline import grasp, kinematics, motion, perception, pick, unscrew  # noqa: E402
 
 STAGES = ("obtain_positions", "pick_bottle", "grasp_cap", "unscrew")
 PAPER_TABLE1_S = {"obtain_positions": (1.4, 0.2), "pick_bottle": (20.6, 0.8), "grasp_cap": (22.1, 0.5),
@@ -64,7 +65,8 @@ def load_policy(path: str | pathlib.Path):
 
     path = pathlib.Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"policy zip {path} not found: make one with `bottlefarm deploy results/<sweep> --out {path}`")
+        raise FileNotFoundError(f"policy zip {path} not found: make one with "
+                                f"`bottlefarm deploy results/<sweep> --out {path}`")
     return PPO.load(path, device="cpu")
 
 
@@ -214,7 +216,8 @@ def table1_markdown(t: dict[str, Any]) -> str:
                      f"{row['paper_mean_s']} ± {row['paper_std_s']} |")
     failed = [r for r in t["records"] if not r["success"]]
     if failed:
-        lines += ["", "Failures:"] + [f"- run {t['records'].index(r)}: {r['failed_stage']}: {r['failure']}" for r in failed]
+        lines += ["", "Failures:"]
+        lines += [f"- run {t['records'].index(r)}: {r['failed_stage']}: {r['failure']}" for r in failed]
     return "\n".join(lines) + "\n"
 
 
