@@ -41,7 +41,7 @@ class Box:
     y1: int
 
     @classmethod
-    def from_mask(cls, mask: np.ndarray) -> "Box":
+    def from_mask(cls, mask: np.ndarray) -> Box:
         rows, cols = np.nonzero(mask)
         if rows.size == 0:
             raise ValueError("empty mask has no bounding box")
@@ -70,7 +70,7 @@ class Box:
         m[self.slices] = True
         return m
 
-    def grown(self, px: int, shape: tuple[int, int]) -> "Box":
+    def grown(self, px: int, shape: tuple[int, int]) -> Box:
         h, w = shape
         return Box(max(self.x0 - px, 0), max(self.y0 - px, 0), min(self.x1 + px, w), min(self.y1 + px, h))
 
@@ -254,7 +254,7 @@ class YoloDetector:
         bgr = np.ascontiguousarray(rgb[:, :, ::-1])  # ultralytics takes numpy images as BGR
         result = self._model.predict(bgr, verbose=False)[0]
         boxes = result.boxes
-        keep = [(float(c), xyxy) for c, k, xyxy in zip(boxes.conf, boxes.cls, boxes.xyxy)
+        keep = [(float(c), xyxy) for c, k, xyxy in zip(boxes.conf, boxes.cls, boxes.xyxy, strict=True)
                 if int(k) == self._class_id and float(c) >= self.min_confidence]
         if not keep:
             raise NoBottleError(f"no bottle found in the camera view: YOLO saw no "

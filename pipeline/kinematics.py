@@ -40,7 +40,7 @@ class Kinematics:
         return data.oMf[self.model.getFrameId(frame)]
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def load() -> Kinematics:
     full = pin.buildModelFromXML(urdf.tiago_urdf_string(with_mujoco_tag=False))
     lock = [full.getJointId(j) for s in C.SIDES for j in C.FINGER_JOINTS[s]]

@@ -30,10 +30,18 @@ import numpy as np
 from bottlefarm.assets import constants as C
 from bottlefarm.pipeline import camera as cam
 from bottlefarm.pipeline.detection import (  # noqa: F401  (re-exported: the stage's public API)
-    BottleDetector, Box, DepthDetector, NoBottleError, NoContrastError, PerceptionError,
-    TableConfig, TableScene, YoloDetector, fit_table,
+    BottleDetector,
+    Box,
+    DepthDetector,
+    NoBottleError,
+    NoContrastError,
+    PerceptionError,
+    TableConfig,
+    TableScene,
+    YoloDetector,
+    fit_table,
 )
-from bottlefarm.pipeline.segmentation import SegmentConfig, Segmentation, segment  # noqa: F401
+from bottlefarm.pipeline.segmentation import Segmentation, SegmentConfig, segment  # noqa: F401
 
 
 @dataclasses.dataclass(frozen=True)

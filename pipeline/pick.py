@@ -176,5 +176,6 @@ def reach_cap(model, data, cap_detected_xyz: np.ndarray, translation_m: np.ndarr
     moves.append(_linear("right", at, R, model, data, cfg, on_step, allowed=(C.CAP,)))
     moved = np.linalg.norm(grasp.frame_in(data, ids.left.grasp_body, bottle)[0] - held0)
     if moved > cfg.follow_tol_m:
-        raise PickError(f"the right arm knocked the bottle {moved * 1e3:.1f} mm in the left gripper on its way to the cap")
+        raise PickError(f"the right arm knocked the bottle {moved * 1e3:.1f} mm in the left gripper on its way to "
+                        "the cap")
     return moves, cap

@@ -156,7 +156,8 @@ def _solve_in_worker(req: PlanRequest) -> dict:
     simplify_time = time.perf_counter() - t0
     vertices = as_array(path)
     if not path.check():
-        return {"status": "failed", "ompl_status": "simplified path failed PathGeometric.check()", "plan_time_s": plan_time}
+        return {"status": "failed", "ompl_status": "simplified path failed PathGeometric.check()",
+                "plan_time_s": plan_time}
     path.interpolate()
     return {
         "status": "exact", "planner": "SBL", "path": as_array(path), "vertices": vertices, "plan_time_s": plan_time,

@@ -385,7 +385,7 @@ class RunLogger:
         if self._optimize:
             optimize_rrd(self.rrd_path)
 
-    def __enter__(self) -> "RunLogger":
+    def __enter__(self) -> RunLogger:
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -105,7 +105,8 @@ def _s_of_t(t, T, t_acc, sd_peak, sdd):
     return s, sd
 
 
-def time_parameterize(path: np.ndarray, v_max: np.ndarray, a_max, dt_s: float, collinear_tol: float = 1e-6) -> Trajectory:
+def time_parameterize(path: np.ndarray, v_max: np.ndarray, a_max, dt_s: float,
+                      collinear_tol: float = 1e-6) -> Trajectory:
     """Sample a rest-to-rest, corner-stopping timing of `path` [N, n] every `dt_s` seconds.
 
     v_max: [n] joint velocity limits, rad/s; a_max: scalar or [n] acceleration limits, rad/s^2.

@@ -69,7 +69,7 @@ class Policy(Protocol):
 class Realism(Protocol):
     """Hooks of a stand-in for the real robot's imperfections (see the module doc)."""
 
-    def start(self, ctl: "UnscrewController") -> None:
+    def start(self, ctl: UnscrewController) -> None:
         """Called once, before the controller reads its first state (look up indices here)."""
 
     def measured_q(self, q: np.ndarray) -> np.ndarray:
@@ -145,7 +145,7 @@ class UnscrewResult:
     time_s: np.ndarray  # sim time since the stage began, at the end of each step
     relative_angle_rad: np.ndarray  # theta_left - theta_right (FK)
     action: np.ndarray  # [n, 2] policy output, clipped to [-1, 1] (zeros while lifting)
-    delta_rad: np.ndarray  # [n, 2] Delta theta (left, right) commanded (with `realism`, of the action that reached the arms)
+    delta_rad: np.ndarray  # [n, 2] Delta theta (left, right) commanded (with `realism`: of the action that arrived)
     force_z_n: np.ndarray  # right wrist world F_z used by Eq. 2 this step
     right_z_m: np.ndarray  # right grasp frame z (FK) after the step
     bottle_z_m: np.ndarray  # bottle centre z (simulator) after the step

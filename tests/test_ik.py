@@ -38,7 +38,8 @@ def _mujoco_grasp_pose(q):
     mujoco.mj_resetDataKeyframe(m, d, m.key("home").id)
     robot.set_qpos_by_name(m, d.qpos, {name: q[i] for name, i in kin.q_index.items()})
     mujoco.mj_kinematics(m, d)
-    return {s: (d.body(C.GRASP_FRAME[s]).xpos.copy(), d.body(C.GRASP_FRAME[s]).xmat.reshape(3, 3).copy()) for s in C.SIDES}
+    return {s: (d.body(C.GRASP_FRAME[s]).xpos.copy(), d.body(C.GRASP_FRAME[s]).xmat.reshape(3, 3).copy())
+            for s in C.SIDES}
 
 
 @pytest.mark.parametrize("side", C.SIDES)

@@ -29,9 +29,10 @@ def _opening_policy_zip(path: pathlib.Path) -> None:
 def pipeline_run(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("pipeline")
     _opening_policy_zip(tmp / "policy.zip")
+    cfg = f"run.PipelineConfig(runs=1, seed=3, out_dir={str(tmp / 'out')!r})"
     code = (
-        "import sys, json; from pipeline import run; "
-        f"t = run.run_pipeline({str(tmp / 'policy.zip')!r}, run.PipelineConfig(runs=1, seed=3, out_dir={str(tmp / 'out')!r})); "
+        "import sys; from bottlefarm.pipeline import run; "
+        f"run.run_pipeline({str(tmp / 'policy.zip')!r}, {cfg}); "
         "bad = [m for m in ('jax', 'flax', 'brax') if m in sys.modules]; assert not bad, bad"
     )
     env = {**os.environ, "PYTHONPATH": str(REPO), "MUJOCO_GL": "egl"}

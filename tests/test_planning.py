@@ -257,7 +257,8 @@ def test_trajectory_limits_on_random_polylines(scale):
     rng = np.random.default_rng(int(scale * 10))
     corners = rng.uniform(-1, 1, (5, 7)) * scale
     # Dense collinear waypoints, as the planner's interpolated path has.
-    path = np.concatenate([np.linspace(corners[i], corners[i + 1], 37, endpoint=False) for i in range(4)] + [corners[-1:]])
+    edges = [np.linspace(corners[i], corners[i + 1], 37, endpoint=False) for i in range(4)]
+    path = np.concatenate(edges + [corners[-1:]])
     cfg = trajectory.TimingConfig(accel_limit_rad_s2=2.0, velocity_scale=0.8, dt_s=0.008)
     traj = trajectory.arm_trajectory("left", path, cfg)
     v = trajectory.arm_velocity_limits("left") * 0.8
@@ -273,7 +274,7 @@ def test_trajectory_limits_on_random_polylines(scale):
         a_ratio = np.abs(qdd[seg[1:-1]]).max() / 2.0
         assert v_ratio > 0.999 or a_ratio > 0.999, (v_ratio, a_ratio)
     # Rest at each corner.
-    for tv, qv in zip(traj.vertex_t_s, traj.vertices):
+    for tv, qv in zip(traj.vertex_t_s, traj.vertices, strict=True):
         k = int(round(tv / cfg.dt_s))
         if abs(k * cfg.dt_s - tv) < 1e-9:
             assert np.allclose(traj.q[k], qv)

@@ -266,7 +266,7 @@ def test_quat_xyzw_round_trips_including_half_turns():
     axes = rng.normal(size=(200, 3))
     axes /= np.linalg.norm(axes, axis=1, keepdims=True)
     angles = np.concatenate([rng.uniform(-np.pi, np.pi, 150), np.full(50, np.pi)])  # half turns: w = 0
-    R = np.stack([_quat_matrix(*(np.sin(th / 2) * a), np.cos(th / 2)) for a, th in zip(axes, angles)])
+    R = np.stack([_quat_matrix(*(np.sin(th / 2) * a), np.cos(th / 2)) for a, th in zip(axes, angles, strict=True)])
     q = rrrobot.quat_xyzw(R)
     assert q.shape == (200, 4)
     back = np.stack([_quat_matrix(*qi) for qi in q])
