@@ -16,13 +16,10 @@ def test_compile_cache_default_override_and_off(monkeypatch, tmp_path):
     monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR")
     monkeypatch.setenv("BOTTLEFARM_JAX_CACHE", "off")
     assert cli.enable_compile_cache() is None
-    import os
-
     assert "JAX_COMPILATION_CACHE_DIR" not in os.environ
 
 
 def _fresh_python(code: str, env_extra: dict) -> str:
-    import os
     import subprocess
     import sys
 
@@ -33,7 +30,7 @@ def _fresh_python(code: str, env_extra: dict) -> str:
 
 
 def test_entry_points_set_the_cpu_scheduler_flag_before_jax():
-    # Without it `bottlefarm train --config configs/quick.yaml` deadlocked on jax 0.10's CPU.
+    # Without it jax 0.10's CPU runtime can deadlock (`bottlefarm train --config configs/quick.yaml`).
     from bottlefarm.mjx_env.xla import CPU_SCHEDULER_FLAG
 
     code = ("import os\nfrom bottlefarm import cli\n"
@@ -42,7 +39,8 @@ def test_entry_points_set_the_cpu_scheduler_flag_before_jax():
     # Flags a user set (e.g. GPU ones) are kept, the CPU flag added.
     assert _fresh_python(code, {"XLA_FLAGS": "--xla_gpu_autotune_level=0"}) == (
         "--xla_gpu_autotune_level=0 " + CPU_SCHEDULER_FLAG)
-    code = "import os, mjx_env\nmjx_env.make('unscrew', mode='kinematic')\nprint(os.environ['XLA_FLAGS'])"
+    code = ("import os\nfrom bottlefarm import mjx_env\nmjx_env.make('unscrew', mode='kinematic')\n"
+            "print(os.environ['XLA_FLAGS'])")
     assert _fresh_python(code, {}) == CPU_SCHEDULER_FLAG
 
 

@@ -1,4 +1,4 @@
-"""Per-run domain-randomization ranges in one farm program (issue 3), on the kinematic env.
+"""Per-run domain-randomization ranges in one farm program, on the kinematic env.
 
 Two runs with disjoint pitch and friction ranges: every world of a run draws from that run's
 own ranges, at init and at each auto-reset, and the checkpoints and `--resume` carry them.

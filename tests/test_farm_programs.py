@@ -1,4 +1,7 @@
-"""The farm's update as two programs (`collect`, `learn`) against `update_chunk`'s one scan."""
+"""The farm's update as two programs (`collect`, `learn`) against `update_chunk`'s one scan;
+the per-run keys."""
+
+import dataclasses
 
 import jax
 import numpy as np
@@ -10,8 +13,9 @@ from bottlefarm.train import ppo, sweep
 
 def test_two_programs_equal_the_update_scan_and_freeze_a_diverged_run():
     """3 updates of 3 runs (run 2 diverges: lr 1e30) through `Farm.chunk` against
-    `jax.vmap(update_chunk)` of the same inputs: the healthy runs' states and metrics agree,
-    run 2 is flagged with its params and Adam moments those it had before its first update."""
+    `jax.vmap(update_chunk)` of the same inputs: the healthy runs' states and metrics agree to
+    rtol 1e-5 (atol 1e-6), run 2 is flagged with its params and Adam moments exactly those it had
+    before its first update."""
     cfg = sweep.from_dict(dict(n_runs=3, total_timesteps=3 * 256, chunk_updates=3,
                                learning_rates=[1e-3, 3e-3, 1e30],
                                ppo=dict(n_envs=4, n_steps=64, n_epochs=2, batch_size=64)))
@@ -45,3 +49,21 @@ def test_two_programs_equal_the_update_scan_and_freeze_a_diverged_run():
     _, _, more = farm.chunk(farm.shard(state), farm.shard(failed), 1)
     assert more["train/loss"].shape == (3, 1) and farm.compiled == programs
     assert sorted(programs) == ["collect", "learn"]
+
+
+def test_run_keys_do_not_depend_on_n_runs_or_padding():
+    """Run i's key is `fold_in(PRNGKey(seed), i)` whatever n_runs; padding slots copy the last run."""
+    env = ReachEnv()
+
+    def farm(n_runs):
+        cfg = sweep.from_dict(dict(n_runs=n_runs, seed=3, ppo=dict(n_envs=4, n_steps=16, batch_size=64)))
+        return F.build_farm(cfg, env=env, devices=jax.devices()[:1])
+
+    two, five = (np.asarray(farm(n).run_inputs()[0]) for n in (2, 5))
+    np.testing.assert_array_equal(two, five[:2])
+    np.testing.assert_array_equal(five[4], jax.random.fold_in(jax.random.PRNGKey(3), 4))
+    # 5 runs on 2 devices: 6 slots, the last a copy of run 4 (no compile: only the inputs).
+    padded = np.asarray(dataclasses.replace(farm(5), n_slots=6).run_inputs()[0])
+    assert padded.shape == (6, 2)
+    np.testing.assert_array_equal(padded[:5], five)
+    np.testing.assert_array_equal(padded[5], five[4])

@@ -1,6 +1,7 @@
 """Reference equivalence of `train/` against stable-baselines3 itself on the same inputs.
 
-Both sides compute in float32 (SB3's dtype, JAX's default); tolerances are 1e-5 absolute.
+Both sides compute in float32 (SB3's dtype, JAX's default); tolerances are 1e-5 absolute
+(`ATOL`), the global gradient norm's 1e-5 relative; log_std's mapping is exact.
 """
 
 from __future__ import annotations

@@ -9,27 +9,30 @@ update vmapped over the runs: `collect` (rollout and GAE) and `learn` (the epoch
 Adam steps) plus a divergence guard: a run whose params or loss turn non-finite is flagged in
 `failed` [n_slots] and its params and Adam moments frozen at their last finite values by a
 `jnp.where` mask, so the other runs keep training in the same program. `chunk` calls the two
-`n` times. Two programs rather than one scan over the chunk's updates: XLA compiles the halves
-in less time than the whole (on the 2-core CPU, `paper.yaml` at 2 runs x 8 envs: 31.3 s for a
-chunk of 7 updates against 24.6 + 1.8 s for its rollout and learning), here at once in two
-threads, and one compile serves every chunk length.
+`n` times. Two programs rather than one scan over the chunk's updates: XLA compiles the two
+halves in less time than one program holding both, the two compile at once in two threads
+(`start_compile`), and one compile serves every chunk length.
 
-Runs differ in seed (run i starts from `fold_in(PRNGKey(seed), i)`, so run i is the same
-whatever `n_runs` or the device count), in the traced hyperparameters of `PPOHParams`
+Runs differ in seed (run i starts from `fold_in(PRNGKey(seed), i)`, so run i gets the same
+key whatever `n_runs` or the device count), in the traced hyperparameters of `PPOHParams`
 (per-run learning rate and entropy coefficient), and optionally in an opaque per-run
 `env_params` pytree (`TrainState.env_params`, given to every `env.reset(key, env_params)` of
 the run): the env builds it from the run's keyword arguments in `sweep.run_dr_ranges` with
 `env.dr_params(**kwargs)`, so this module knows no DR range by name. Without per-run ranges
-`env_params` is None and `env.reset(key)` is called, as before. Runs share the env and every
+`env_params` is None and `env.reset(key)` is called. Runs share the env and every
 shape (n_envs, n_steps, network sizes): a different shape is a different sweep.
 
 Devices: the runs axis is sharded with a `NamedSharding` over a 1-D mesh named 'runs' of all
 visible devices (`jax.devices()`). Runs are padded to a multiple of the device count with
 copies of the last run (`n_slots >= n_runs`); the copies are trained and never written.
-Each run's maths stays on one device, so results do not depend on the device count.
+Each run's maths stays on one device, so the device count changes no run's inputs; its
+results agree to float32 rounding (rtol 1e-4 in tests/test_farm_sharding.py: per-device
+batches of another size may vectorize float32 sums differently), counters, keys and failure
+flags exactly.
 
-Multi-host (untested here): call `jax.distributed.initialize()` in every process before
-anything else touches JAX (`bottlefarm train` does when `JAX_COORDINATOR_ADDRESS` is set);
+Multi-host (no test runs more than one process): call `jax.distributed.initialize()` in every
+process before anything else touches JAX (`bottlefarm train` does when `JAX_COORDINATOR_ADDRESS`
+is set);
 `jax.devices()` is then the global device list, the same mesh spans all hosts, `init_state`
 builds identical inputs on every process, `to_host` gathers the runs with
 `multihost_utils.process_allgather`, and only process 0 writes results (`is_writer`).
@@ -57,10 +60,9 @@ MESH_AXIS = "runs"
 
 HOST_COMPILER_OPTIONS = {"xla_backend_optimization_level": 1}
 """XLA options of the programs compiled for a CPU: the init (always on the host CPU) and, on a
-machine without an accelerator, `collect` and `learn`. LLVM at -O1 instead of XLA's -O3: on the 2-core CPU
-the init program of `paper_kinematic.yaml` compiles in 3.2 s instead of 6.6 s and runs as fast
-(0.36 s); `quick.yaml`'s chunk compiles in 8.7 s instead of 10.1 s and trains in 8.2 s instead
-of 7.7 s (29.5 -> 23.0 s cold in all, since both compiles share the two cores)."""
+machine without an accelerator, `collect` and `learn`. LLVM at -O1 instead of XLA's default -O3:
+these programs compile markedly faster and run about as fast, and a short CPU sweep spends
+more of its time compiling than training."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -128,8 +130,7 @@ class Farm:
         The init program runs on the host's CPU whatever the accelerator (its inputs are put
         there): it is small and runs once, so its compile stays off the accelerator's compiler,
         which is busy with the chunk (`start_compile`), and the initial values do not depend
-        on the accelerator. (Checked on 2 host devices: env constants made on one, the init run
-        on the other.)"""
+        on the accelerator."""
         inputs = jax.device_put(self.run_inputs(), host_device())
         if "init" not in self.compiled_init:
             self.compiled_init["init"] = self.init_fn.lower(*inputs).compile(HOST_COMPILER_OPTIONS)
@@ -288,15 +289,13 @@ def build_farm(cfg: SweepConfig, env: Any = None,
     donate = devices[0].platform != "cpu"  # CPU buffers cannot be donated
     farm = Farm(
         cfg=cfg, env=env, sharding=sharding, n_slots=n_slots,
-        # Init runs once on the host CPU (`init_state`) and is then sharded (a sharded init hung
-        # on jax 0.10's CPU when the orthogonal init still called LAPACK; see
-        # networks.orthogonal_kernels).
+        # Init runs once on the host CPU and is then sharded (see `Farm.init_state`).
         init_fn=jax.jit(jax.vmap(train.init)),
         collect_fn=jax.jit(jax.vmap(train.collect), out_shardings=sharding,
                            donate_argnums=(0,) if donate else ()),
-        # Only the state is donated: no output has the rollout's shapes, so XLA could not reuse
-        # its buffers (donating it too made jax warn "Some donated buffers were not usable" on
-        # every GPU run).
+        # Only the state is donated: no output has the rollout's shapes, so XLA cannot reuse
+        # its buffers (donating them too only makes jax warn "Some donated buffers were not
+        # usable").
         learn_fn=jax.jit(make_learn(train.learn_update), out_shardings=sharding,
                          donate_argnums=(0,) if donate else ()),
         stack_fn=jax.jit(stack_updates, out_shardings=sharding),

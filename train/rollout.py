@@ -115,8 +115,7 @@ def flat_runs_step(env: Any) -> Any:
     """`jax.vmap(env.step)` for a program that vmaps runs around the rollout (the farm): under
     that outer vmap it steps the runs' envs [R, E] as one flat batch [R * E] (`batch_step`), so
     the env's program is traced once at that size instead of being batched a second time from
-    the per-run trace (on the 2-core CPU, the DR chunk: trace 13.1 -> 8.3 s, compile 36.0 ->
-    34.4 s).
+    the per-run trace, which shortens the farm's trace and compile.
 
     Its unbatched meaning is the identity (`env.step` returns the state's structure and
     shapes), so that the per-run trace costs nothing; only its batched rule steps, and

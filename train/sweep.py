@@ -25,8 +25,8 @@ from typing import Any
 
 import yaml
 
-from bottlefarm.train.keyvalue import load_yaml
 from bottlefarm.train.config import PPOConfig
+from bottlefarm.train.keyvalue import load_yaml
 
 ENV_NAMES = ("unscrew", "unscrew_thread")  # mjx_env.ENV_NAMES, without importing the env
 
@@ -48,7 +48,7 @@ class SweepConfig:
     n_runs: int = 4
     """Independent PPO runs (seeds) in the sweep."""
     seed: int = 0
-    """Base seed; run i uses key i of `jax.random.split(PRNGKey(seed), n_runs)`."""
+    """Base seed; run i starts from `jax.random.fold_in(PRNGKey(seed), i)`, whatever n_runs."""
     total_timesteps: int = 100_000
     """Env steps per run (the paper's 100k); rounded up to whole updates, as SB3 does."""
     chunk_updates: int = 7
