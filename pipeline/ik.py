@@ -8,9 +8,7 @@ frame origin's world velocity; angular rows: the world angular velocity):
 
 over the arm's 7 joints (and the torso lift, when asked). Each step is clamped to the URDF
 joint limits; a start that stalls (typically against a limit) is followed by a random one.
-(Freezing the joints a step pushes into their limits converged from the seed a little more
-often, 82% vs 78% of 200 random targets, but took 2.7x longer overall: not worth it.) With `approach` in place
-of `rotation` only the grasp frame's approach axis (its x axis, out of the palm: see
+With `approach` in place of `rotation` only the grasp frame's approach axis (its x axis, out of the palm: see
 `assets/urdf.py`'s gripper) is constrained, a 5-D task: the angular error is a x a* and the
 angular rows are projected off a, leaving the roll about the approach axis free.
 

@@ -4,15 +4,15 @@ with the right.
 Pick (Fig. 6): pre-pick pose in front of the bottle (the left gripper approaching along +x,
 fingers horizontal: the Fig. 9 orientation turned 90 degrees about the vertical, so the bottle
 stays upright when carried there), straight approach, close, lift, verify the bottle moved
-with the gripper, then an SBL path (bottle attached) to the Fig. 9 pre-unscrew pose. Grasp: the cap's position is
-predicted from the bottle's known translation since detection (as the paper does), the right
-arm plans to a pre-grasp beside it, moves in, and (after K_b calibration, in `pipeline.run`)
-closes on it.
+with the gripper, then an SBL path (bottle attached) to the Fig. 9 pre-unscrew pose. Grasp: the
+cap's position is predicted from the bottle's known translation since detection (as the paper
+does), the right arm plans to a pre-grasp beside it, moves in, and (after K_b calibration, in
+`pipeline.run`) closes on it.
 
 The approach, the lift and the move in to the cap keep the grasp frame on a straight line
 (`motion.move_linear`), so the open fingers never brush the bottle or the cap: the bottle is
 then closed on where perception saw it, centred in the fingers, and the translation-only cap
-prediction stays within about 1 mm over the placement range.
+prediction stays within 5 mm of the cap.
 """
 
 from __future__ import annotations
@@ -45,10 +45,10 @@ class PickConfig:
     """Right pre-grasp height above the cap centre."""
     linear_step_m: float = 0.02
     """Waypoint spacing of the straight grasp-frame moves (pick approach and lift, cap
-    approach). A single joint-space segment from the pre-pick pose bowed 11 mm sideways and
-    15 mm down over the 12 cm approach, past the 8 mm between an open finger and the bottle:
-    the finger pushed the bottle up to 10 mm before the grasp, so it sat off-centre in the
-    hand and the cap predicted from the gripper's translation was up to 8 mm off."""
+    approach). A single joint-space segment from the pre-pick pose bows off the straight line
+    by more than the 8 mm between an open finger and the bottle: the finger would push the
+    bottle off-centre before the grasp, and the cap predicted from the gripper's translation
+    would be off by as much."""
     linear_max_joint_step_rad: float = 0.3
     """Largest joint change between two waypoints of a straight move (more: an IK branch change)."""
     follow_tol_m: float = 0.01
@@ -118,8 +118,8 @@ def pick_bottle(model, data, bottle_xyz: np.ndarray, cfg: PickConfig = PickConfi
     motions = []
     data.ctrl[ids.left.finger_ctrl] = 0.0
     # Seeded at the Fig. 9 pose: the wrist then starts on the branch it carries the bottle to
-    # (from `home`, bottles at y = 0.15 m got a flipped wrist, and the carry's 200-degree wrist
-    # turn rolled the bottle 1.5 degrees in the fingers: the cap predicted 3.5 mm off).
+    # (seeded at `home`, a bottle at y = 0.15 m gets a flipped wrist, and the carry's 200-degree
+    # wrist turn rolls the bottle in the fingers, moving the cap off its prediction).
     pre = _ik("left", bottle_xyz - [cfg.approach_offset_m, 0, 0], R, model, data, seed_pose=C.PRE_UNSCREW_POSE)
     motions.append(motion.move(model, data, "left", pre, timeout_s=cfg.plan_timeout_s, on_step=on_step))
     at = _ik("left", bottle_xyz, R, model, data, allowed=(C.BOTTLE,), clearance_m=0.0)
@@ -141,10 +141,9 @@ def pick_bottle(model, data, bottle_xyz: np.ndarray, cfg: PickConfig = PickConfi
     motions.append(motion.move(model, data, "left", q_fig9, timeout_s=cfg.plan_timeout_s, attached_body=C.BOTTLE,
                                on_step=on_step))
     # The paper predicts the cap from the bottle's known translation: here the translation of
-    # the gripper holding it (FK). (Applying the gripper's full rigid motion, its 90 degree
-    # turn included, predicted worse: 1-5 mm and once 79 mm off against 0.4-3 mm, since small
-    # tilts of the gripper swing the cap 0.1 m above the grasp point. That was with the
-    # joint-space approach knocking the bottle; with straight moves translation is 0.2-1.2 mm off.)
+    # the gripper holding it (FK). The gripper's full rigid motion (its 90-degree turn included)
+    # would predict worse: small tilts of the gripper swing the cap, 0.1 m above the grasp
+    # point, by millimetres.
     grasp_now = kin.frame_pose(grasp.pin_q(model, data, kin), C.GRASP_FRAME["left"])
     return PickResult(motions=motions, bottle_translation_m=grasp_now.translation - grasp_at.translation)
 

@@ -1,13 +1,13 @@
 """Joint-space motion planning for one arm: OMPL's SBL in a spawned worker process.
 
-OMPL 1.7.0's wheel segfaults at interpreter exit after any `import ompl` (FACTS.md), so OMPL
-lives only in a `spawn`ed worker: it rebuilds the scene (`assets.scenes.load(scene)`), makes
-its own `ArmCollisionChecker`, plans with `og.SBL` in `RealVectorStateSpace(7)` bounded by the
-arm's URDF limits, simplifies the path (OMPL's `PathSimplifier`: vertex reduction and
-shortcuts, no B-spline smoothing, so the path stays a polyline of few straight segments that
-`pipeline.trajectory` can time exactly), interpolates it at the validity-checking resolution,
-sends it back over a pipe as plain numpy, and ends with `os._exit(0)`, skipping the crashing
-teardown. This module never imports OMPL itself.
+OMPL 1.7.0's wheel segfaults at interpreter exit after any `import ompl` (exit status 139, even
+for `python -c "import ompl.base"`), so OMPL lives only in a `spawn`ed worker: it rebuilds the
+scene (`assets.scenes.load(scene)`), makes its own `ArmCollisionChecker`, plans with `og.SBL` in
+`RealVectorStateSpace(7)` bounded by the arm's URDF limits, simplifies the path (OMPL's
+`PathSimplifier`: vertex reduction and shortcuts, no B-spline smoothing, so the path stays a
+polyline of few straight segments that `pipeline.trajectory` can time exactly), interpolates it
+at the validity-checking resolution, sends it back over a pipe as plain numpy, and ends with
+`os._exit(0)`, skipping the crashing teardown. This module never imports OMPL itself.
 
 Errors: `PlanningError` (bad request, start/goal in collision, worker crash or hang, any
 planner failure) and its subclass `PlanningTimeout` (SBL found no path in time).

@@ -44,7 +44,7 @@ class SegmentConfig:
     """Neighbour-to-neighbour 3D step beyond which a pixel sits on a depth edge (no normal)."""
     min_contrast: float = 10.0
     """Smallest CIELAB colour difference (Delta E 1976) between body and cap on like surfaces.
-    Same-coloured parts measured <= 3.8 here; red on dark red (0.9 vs 0.6 albedo) about 18."""
+    Same-coloured parts of the scene differ by under 4; red on dark red (0.9 vs 0.6 albedo) by about 18."""
     min_compare_px: int = 20
     """Fewest pixels per surface for a colour comparison."""
     min_part_px: int = 30
