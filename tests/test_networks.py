@@ -33,3 +33,21 @@ def test_batched_init_program_calls_no_lapack():
     text = jax.jit(jax.vmap(train.init)).lower(keys).as_text()
     assert "lapack" not in text.lower()
     assert "custom_call" not in text
+
+
+def test_checkpoint_keys_and_sb3_names_round_trip():
+    """A checkpoint's `.npz` keys are the params' dotted paths; SB3's names swap kernel for weight."""
+    from bottlefarm.train import networks, results
+
+    params = networks.init_params(jax.random.PRNGKey(0), 5, 2, hidden_sizes=(8, 8))
+    flat = results.flat_params(params)
+    layers = [f"mlp_extractor.{net}.{i}" for net in ("policy_net", "value_net") for i in (0, 2)]
+    layers += ["action_net", "value_net"]
+    assert sorted(flat) == sorted([f"{x}.{p}" for x in layers for p in ("kernel", "bias")] + ["log_std"])
+    assert flat["mlp_extractor.policy_net.0.kernel"].shape == (5, 8)
+    back = results.unflat_params(flat)
+    jax.tree_util.tree_map(np.testing.assert_array_equal, back, jax.tree_util.tree_map(np.asarray, params))
+    state_dict = networks.to_sb3_state_dict(params)
+    assert state_dict["action_net.weight"].shape == (2, 8) and "action_net.kernel" not in state_dict
+    again = networks.from_sb3_state_dict(state_dict)
+    jax.tree_util.tree_map(np.testing.assert_array_equal, again, params)

@@ -23,6 +23,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
+from flax import traverse_util
 
 Params = dict[str, Any]
 
@@ -164,21 +165,10 @@ def sample_actions(
 # --- conversion to and from SB3's `model.policy.state_dict()` ------------------------------------
 
 
-def _flatten(tree: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
-    flat: dict[str, Any] = {}
-    for name, sub in tree.items():
-        path = f"{prefix}{name}"
-        if isinstance(sub, Mapping):
-            flat.update(_flatten(sub, path + "."))
-        else:
-            flat[path] = sub
-    return flat
-
-
 def to_sb3_state_dict(params: Params) -> dict[str, np.ndarray]:
     """Params -> SB3 `MlpPolicy` state-dict arrays (float32, kernels as torch's [out, in])."""
     out: dict[str, np.ndarray] = {}
-    for path, leaf in _flatten(params).items():
+    for path, leaf in traverse_util.flatten_dict(params, sep=".").items():
         array = np.array(leaf, dtype=np.float32)  # a writable copy (torch warns on views)
         if path.endswith(".kernel"):
             out[path[: -len("kernel")] + "weight"] = np.ascontiguousarray(array.T)
@@ -201,14 +191,10 @@ def from_sb3_state_dict(state_dict: Mapping[str, Any]) -> Params:
             f"'log_std' present: {'log_std' in state_dict}; expected keys starting with "
             f"{expected_stems} (use model.policy.state_dict())"
         )
-    params: Params = {}
+    flat: dict[str, jax.Array] = {}
     for path, leaf in state_dict.items():
         array = jnp.asarray(np.asarray(leaf, dtype=np.float32))
-        parts = path.split(".")
-        if parts[-1] == "weight":
-            parts[-1], array = "kernel", array.T
-        node = params
-        for part in parts[:-1]:
-            node = node.setdefault(part, {})
-        node[parts[-1]] = array
-    return params
+        if path.endswith(".weight"):
+            path, array = path[: -len("weight")] + "kernel", array.T
+        flat[path] = array
+    return traverse_util.unflatten_dict(flat, sep=".")

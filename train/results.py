@@ -23,8 +23,7 @@ from typing import Any
 
 import jax
 import numpy as np
-
-from bottlefarm.train import networks
+from flax import traverse_util
 
 FIRST_COLUMNS = ("run", "update", "env_steps", "failed")
 
@@ -119,19 +118,14 @@ def read_metrics(path: str | pathlib.Path) -> dict[str, np.ndarray]:
 # --- checkpoints --------------------------------------------------------------------------------
 
 def flat_params(params: Mapping[str, Any]) -> dict[str, np.ndarray]:
-    """Params -> {'mlp_extractor.policy_net.0.kernel': array, ...} (flax [in, out] kernels)."""
-    return {k: np.asarray(v) for k, v in networks._flatten(params).items()}
+    """Params -> {'mlp_extractor.policy_net.0.kernel': array, ...} (flax [in, out] kernels), the
+    key names of a checkpoint's `.npz`."""
+    return {k: np.asarray(v) for k, v in traverse_util.flatten_dict(params, sep=".").items()}
 
 
 def unflat_params(flat: Mapping[str, np.ndarray]) -> dict[str, Any]:
-    params: dict[str, Any] = {}
-    for path, value in flat.items():
-        node = params
-        *parents, leaf = path.split(".")
-        for part in parents:
-            node = node.setdefault(part, {})
-        node[leaf] = np.asarray(value)
-    return params
+    """Inverse of `flat_params`: the nested dict of NumPy arrays."""
+    return traverse_util.unflatten_dict({k: np.asarray(v) for k, v in flat.items()}, sep=".")
 
 
 def write_run_checkpoint(folder: pathlib.Path, stem: str, params: Mapping[str, Any],
