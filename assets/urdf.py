@@ -1,16 +1,17 @@
 """The TIAGo++ URDF from `example-robot-data`, mended and reduced for this task.
 
 Both MuJoCo (`assets.robot`) and Pinocchio (`pipeline.kinematics`) load the string this
-module makes, so they share one kinematic tree. The mends (see FACTS.md):
+module makes, so they share one kinematic tree. MuJoCo's URDF import reads no COLLADA meshes
+and refuses inertias that are not positive definite, hence the mends:
 
 - fixed mobile base: wheels, casters and suspension removed;
 - the Hey5 hands removed and replaced by a parallel-jaw gripper (two prismatic fingers) and a
   `gripper_<side>_grasping_frame` link at the arm's tool frame;
 - `package://` paths made absolute; `.dae` collision meshes (MuJoCo reads STL/OBJ) converted
   to STL with the `assimp` tool that ships in cmeel-assimp (a Pinocchio dependency), cached
-  under `$XDG_CACHE_HOME/bottlefarm/meshes`; where it is missing (the GPU machine, whose MJX
-  scenes load no meshes) they are dropped; `.dae` visuals (the camera housing) are dropped;
-- inertias that are not positive definite (antennas and a few others) made diagonal and
+  under `$XDG_CACHE_HOME/bottlefarm/meshes`; where the tool is missing they are dropped (the
+  MJX scenes load no robot meshes); `.dae` visuals (the camera housing) are dropped;
+- inertias that are not positive definite (antennas and a few other links) made diagonal and
   positive; Gazebo and transmission tags dropped.
 """
 
@@ -33,8 +34,8 @@ _DROP_PREFIXES = ("hand_", "wheel_", "caster_", "suspension_")
 def share_dir() -> pathlib.Path:
     """The `cmeel.prefix/share` directory of example-robot-data (Pinocchio's package dir).
 
-    `BOTTLEFARM_ROBOT_DATA` may name a directory laid out like that share dir (used on the
-    GPU machine, where only the URDF travels: the MJX scenes load no meshes).
+    `BOTTLEFARM_ROBOT_DATA` may name a directory laid out like that share dir, e.g. one that
+    holds only the URDF on a machine that trains in MJX (whose scenes load no meshes).
     """
     override = os.environ.get("BOTTLEFARM_ROBOT_DATA")
     if override:
@@ -157,7 +158,8 @@ def tiago_urdf_string(with_mujoco_tag: bool = True, convert_dae: bool = True) ->
     `convert_dae=False` drops the COLLADA collision meshes instead of converting them (for
     the MJX scenes, which keep no robot meshes).
     With `with_mujoco_tag`, a `<mujoco><compiler .../></mujoco>` block keeps every URDF link
-    as a MuJoCo body (`fusestatic="false"`), so tool, F/T and camera frames survive.
+    as a MuJoCo body (`fusestatic="false"`), so tool, F/T and camera frames survive, and sets
+    `balanceinertia="true"`, without which an MJCF saved from the model does not reload.
     """
     path = original_urdf_path()
     root = ET.parse(path).getroot()

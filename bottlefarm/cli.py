@@ -280,9 +280,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def enable_compile_cache() -> str | None:
     """JAX's persistent compilation cache for every subcommand (set before JAX is imported), so
-    a rerun of the same sweep, benchmark or evaluation skips its compiles (the 100-run study's
-    program takes about 45 s to trace and compile on an H100). Folder: `$BOTTLEFARM_JAX_CACHE`, default
-    `~/.cache/bottlefarm/jax`; `BOTTLEFARM_JAX_CACHE=off` disables it, and an explicit
+    a rerun of the same sweep, benchmark or evaluation skips its compiles. Folder:
+    `$BOTTLEFARM_JAX_CACHE`, default `~/.cache/bottlefarm/jax`; `BOTTLEFARM_JAX_CACHE=off` disables it, and an explicit
     `JAX_COMPILATION_CACHE_DIR` wins. Returns the folder in use (None: off)."""
     if "JAX_COMPILATION_CACHE_DIR" in os.environ:
         return os.environ["JAX_COMPILATION_CACHE_DIR"] or None

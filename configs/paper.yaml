@@ -2,9 +2,9 @@
 # gamma 0.99, here on the bottle-and-thread scene with domain randomization of the thread pitch
 # (2 to 3.5 mm per turn) and the cap's hinge friction (0.1 to 0.6 N*m), redrawn every episode.
 # 2048 samples per update from 128 envs x 16 steps, so one program steps 12,800 worlds at a time
-# (16 envs x 128 steps, 1,600 worlds, left a GPU mostly idle); 49 updates = 7 chunks of 7.
-# Physics: 12 steps of 1/120 s per 0.1 s control step instead of 25 x 4 ms (half the cost; the
-# CPU twin's thread error stays 0.03 mm and a full-action episode still takes 18 steps).
+# (16 envs x 128 steps would step only 1,600, too few to keep a GPU busy); 49 updates = 7 chunks
+# of 7. Physics: 12 steps of 1/120 s per 0.1 s control step instead of the default 25 x 4 ms,
+# about half the cost per control step.
 name: paper
 env: unscrew_thread
 env_overrides:

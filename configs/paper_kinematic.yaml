@@ -2,7 +2,7 @@
 # nominal values, and `unscrew`'s kinematic mode (each control step applies the IK result and
 # reads the grippers' poses by forward kinematics; no physics), as the paper's agent learned
 # "the increments needed to achieve the rotation". Much cheaper than paper_no_dr.yaml's
-# dynamics; a full-action episode takes 16 steps (pi / 0.2 rad) instead of 18.
+# dynamics; a full-action episode takes pi / 0.2 rad = 16 control steps.
 # 100 PPO runs x 100k env steps, SB3 defaults with lr 1e-3 and gamma 0.99; 2048 samples per
 # update from 128 envs x 16 steps (12,800 worlds per rollout step); 49 updates = 7 chunks of 7.
 name: paper_kinematic

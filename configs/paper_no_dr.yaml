@@ -1,8 +1,8 @@
 # The paper's exact training setting (Fig. 9): no bottle model, nominal values, dynamic sim.
 # 100 PPO runs x 100k env steps, SB3 defaults with lr 1e-3 and gamma 0.99.
 # 2048 samples per update from 128 envs x 16 steps (12,800 worlds per rollout step, as
-# paper.yaml). Physics stays at 25 x 4 ms: at 12 x 1/120 s a full-action episode of this
-# scene takes 16 steps instead of 18, a larger change than on the thread scene.
+# paper.yaml). Physics stays at the default 25 x 4 ms: paper.yaml's coarser 12 x 1/120 s
+# changes this scene's dynamics more than the thread scene's (full-action episodes get shorter).
 name: paper_no_dr
 env: unscrew
 n_runs: 100

@@ -1,6 +1,5 @@
-# A CPU sweep that clearly learns in about 25 s on 2 cores: kinematic unscrew (IK + FK, no
-# dynamics), 8 runs x 20k env steps; 512 samples per update (8 envs x 64 steps), 4 epochs of 4
-# minibatches.
+# A CPU-sized sweep that clearly learns: kinematic unscrew (IK + FK, no dynamics), 8 runs x 20k
+# env steps; 512 samples per update (8 envs x 64 steps), 4 epochs of 4 minibatches.
 name: quick
 env: unscrew
 env_overrides:

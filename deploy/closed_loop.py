@@ -56,6 +56,8 @@ def cpu_episodes(model, scene: str, overrides: dict, pitch, friction):
 
 
 def compare(model, params, scene: str, overrides: dict, n_episodes: int = 20, seed: int = 0, batched=None) -> dict:
+    """Successes of the JAX policy in MJX and of the SB3 `model` on the CPU twin over the same
+    `n_episodes` world draws (pitch, friction), and whether the CPU twin did at least as well."""
     mjx_ok, pitch, fric, _ = mjx_episodes(params, scene, overrides, n_episodes, seed, batched)
     cpu_ok = cpu_episodes(model, scene, overrides, pitch, fric)
     return {"episodes": n_episodes, "mjx_successes": int(mjx_ok.sum()), "cpu_successes": int(cpu_ok.sum()),

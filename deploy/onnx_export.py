@@ -37,7 +37,8 @@ def _module(model):
 
 
 def export(model, out: str | pathlib.Path, metadata: dict[str, Any], n_check: int = 10_000) -> None:
-    """Write `out` (.onnx) atomically after checking onnxruntime against SB3 to 1e-5."""
+    """Write `out` (.onnx) atomically after checking onnxruntime against SB3 on `n_check` random
+    observations, within `verify.TOLERANCE` (1e-5; relative for values of magnitude > 1)."""
     import onnx
     import onnxruntime as ort
     import torch

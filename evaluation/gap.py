@@ -21,8 +21,7 @@ it). Curves are padded with their final value to a common length, and compared:
 
 Writes `<out_dir>/fig11.png` (mean +- std bands, goal pi dashed, and the mean curves' difference
 below, like the paper's figure) and `<out_dir>/gap.json` (the metrics, both mean/std curves, the
-realism settings and draws, the policy source). Defaults: 5 runs, about a minute on a 2-core CPU
-(MJX compile 20-70 s, then ~0.5 s per "real" run).
+realism settings and draws, the policy source). Default: 5 runs per side.
 """
 
 from __future__ import annotations

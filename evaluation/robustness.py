@@ -11,16 +11,14 @@ observation noise by default (`DEFAULT_ENV_OVERRIDES`) and the episodes of a cel
 
 `--side real` runs the same grid in the CPU full-task unscrew stage instead (the "real"
 stand-in of `bottlefarm gap`: friction grasps that can slip, Z force control, realism
-defaults), one episode at a time, about 0.6 s each; it writes robustness_real.png / .json.
+defaults), one episode at a time; it writes robustness_real.png / .json.
 
 Per cell: success rate and mean steps to goal (successful episodes). Writes
 `<out_dir>/robustness.png` (heatmaps side by side per policy, success on top and steps below,
 each policy's training DR range outlined) and `<out_dir>/robustness.json`.
 
-Defaults are CPU-sized: 4 x 4 cells x 4 episodes = 64 worlds, about 2 minutes on a 2-core CPU
-(60 s of it the MJX compile, then ~0.7 s per control step for all 64 worlds). The full study,
-`--pitches 5 --frictions 5 --episodes 8` (200 worlds, one batch), takes about 4-5 minutes per
-policy there (~2.2 s per step) and seconds on a GPU.
+Defaults are CPU-sized: 4 x 4 cells x 4 episodes = 64 worlds in one batch. The full study,
+`--pitches 5 --frictions 5 --episodes 8` (200 worlds, one batch), is sized for a GPU.
 """
 
 from __future__ import annotations
@@ -218,7 +216,7 @@ def run_grid(policies_by_label: Mapping[str, str | pathlib.Path | policies.Loade
     """Success rate and mean steps to goal of each policy over pitch (mm/turn) x friction (N*m).
 
     `side`: "sim" (MJX `unscrew_thread`, batched) or "real" (the CPU full-task unscrew stage,
-    one episode at a time: the cap is held by friction, so it can slip; about 0.6 s each).
+    one episode at a time: the cap is held by friction, so it can slip).
 
     `pitches`/`frictions`: the grid's values (default `grid_axes()`: 4 x 4 over 1.5-4.5 mm/turn
     x 0.05-1.0 N*m). `env_overrides`: TaskConfig overrides of `unscrew_thread` (default

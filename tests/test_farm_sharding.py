@@ -1,4 +1,5 @@
-"""The runs axis sharded over 4 CPU devices gives exactly the 1-device results.
+"""The runs axis sharded over 4 CPU devices gives the 1-device results: floats to float32
+rounding (rtol 1e-4, atol 1e-5), counters, keys and failure flags exactly.
 
 XLA's host device count must be set before JAX starts, so this runs in a subprocess. It uses the
 toy reaching env (tests/toy_env.py): what is under test is the farm's sharding and padding,
