@@ -66,6 +66,8 @@ def _gpu_present() -> bool:
 def main(out: str = "results/quickstart", config: str | None = None, sets: list[str] | None = None,
          pipeline_runs: int | None = None, gap_runs: int | None = None, force: bool = False,
          sweep: str | None = None) -> dict:
+    """Run the chain (see module docstring) into `out`; `sweep` skips training and starts from
+    that finished sweep. Returns summary.json's content (also written under `out`)."""
     prepare_jax()
     check_dependencies()
     if sweep is not None:

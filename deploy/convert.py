@@ -1,4 +1,4 @@
-"""Farm checkpoint <-> stable-baselines3 PPO zip, exactly (the one bridge from JAX to torch).
+"""Farm checkpoint <-> stable-baselines3 PPO zip, the same weights (the one bridge from JAX to torch).
 
 The farm's networks are SB3's `MlpPolicy` (see `train/networks.py`), so the conversion is a
 rename plus a transpose; there is no observation normalization to fold in. The zip is a plain

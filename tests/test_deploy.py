@@ -1,4 +1,5 @@
-"""Deploy: farm checkpoint -> SB3 zip / ONNX, exact; refusals; SB3 zip -> farm; closed loop."""
+"""Deploy: farm checkpoint -> SB3 zip / ONNX (outputs within 1e-5), refusals, SB3 zip -> farm
+(weights bit for bit), and the closed loop on the CPU twin."""
 
 import json
 import pathlib
@@ -17,7 +18,8 @@ OVERRIDES = {"mode": "kinematic"}
 
 
 def _constant_opening_params(seed=0):
-    """A small random net whose action is ~(0.4, -0.4): it opens the cap in ~40 steps."""
+    """A small random net whose action is ~(0.4, -0.4): 0.08 rad of relative turn per control step
+    (0.4 x 0.1 rad per arm), so it opens the cap in about 40 steps."""
     p = networks.init_params(jax.random.PRNGKey(seed), 24, 2)
     p = jax.tree_util.tree_map(np.asarray, p)
     p["action_net"]["kernel"] = p["action_net"]["kernel"] * 0.01

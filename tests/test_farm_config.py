@@ -119,6 +119,14 @@ def test_cli_rejects_bad_config_before_any_env_or_compile():
     assert "'n_runs': must be >= 1" in out.stderr
 
 
+def test_train_package_and_keyvalue_import_without_jax():
+    code = ("import sys; import bottlefarm.train, bottlefarm.train.keyvalue\n"
+            "print('jax' in sys.modules)\n")
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
+                         timeout=120)
+    assert out.stdout.split() == ["False"], out.stdout + out.stderr
+
+
 def test_resume_and_overwrite_guards(tmp_path):
     cfg = sweep.load_sweep(ROOT / "configs/quick.yaml", [f"out={tmp_path / 'x'}"])
     with pytest.raises(loop.ResumeError, match="no .*state.npz"):

@@ -5,8 +5,9 @@ info["truncation"]/info["success"]), never a particular robot; per-run env data 
 ranges) is an opaque pytree passed as `reset(key, env_params)`, built by the env's
 `dr_params`.
 
-Importing this package does not import JAX: its names load on first use (`train.keyvalue`,
-`train.sweep` and the CLI read configs without it).
+Importing this package does not import JAX: its names load on first use, so `train.keyvalue`
+(YAML values) works without it. `train.sweep` imports `train.config` and so JAX, but checks a
+config before any env is built or anything compiles.
 """
 
 import importlib

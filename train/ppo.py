@@ -155,7 +155,7 @@ def learn(
 
 
 def make_train(cfg: PPOConfig, env: Env, step_envs: Any = None) -> PPOTrain:
-    """Build the pure per-run `init` and `update_chunk` for `env` (see module docstring);
+    """Build the pure per-run functions of `PPOTrain` for `env` (see module docstring);
     `step_envs` as `rollout.collect_rollout`'s (the farm gives `rollout.flat_runs_step`)."""
     optimizer = make_optimizer(cfg)
 
