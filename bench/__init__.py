@@ -1,2 +1,4 @@
 """Benchmarks behind `bottlefarm bench`: the MJX env against bare `mjx.step` (`env`), the PPO farm
-against stable-baselines3 (`farm`). Each writes one JSON under `results/bench/`."""
+against stable-baselines3 (`farm`). Each writes one JSON (default `results/bench/env.json` or
+`farm.json`); `scripts/gpu/run.sh` runs the rows of docs/benchmarks.md into JSONs named by row and
+card (`results/bench/farm_paper_h100.json`)."""

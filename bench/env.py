@@ -2,7 +2,9 @@
 
 For each batch size: compile time and rate of `jit(vmap(env.step))`, and in the same process
 the rate of `jit(vmap(n_substeps x mjx.step))` on the same model with the arm targets moving
-as in the env, so the env's overhead (IK, force control, observation) is a ratio. Writes JSON (default `results/bench/env.json`).
+as in the env, so the env's overhead (IK, force control, observation) is a ratio:
+`overhead_vs_bare` = bare physics steps/s / env physics steps/s - 1. Writes JSON (default
+`results/bench/env.json`).
 """
 
 from __future__ import annotations

@@ -9,7 +9,7 @@ nothing is written but the JSON. SB3: PPO with the same hyperparameters on the C
 (`mjx_env.make_gym`), one env per process (n_steps = the farm's samples per update), once alone
 and once as `--sb3-procs` processes at the same time (default one per CPU core, one torch
 thread each), each for `--sb3-steps` env steps; rates are extrapolated to the study's
-runs x timesteps. Writes `results/bench/farm.json`.
+runs x timesteps. Writes JSON (default `results/bench/farm.json`).
 """
 
 from __future__ import annotations
