@@ -13,14 +13,14 @@ import time
 
 from bottlefarm.mjx_env import xla
 
-xla.prepare_jax()
-import jax
-import jax.numpy as jnp
-import numpy as np
+xla.prepare_jax()  # XLA_FLAGS must be set before jax is imported
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
 
-from bottlefarm.train import farm as F
-from bottlefarm.train import ppo, rollout
-from bottlefarm.train.sweep import load_sweep
+from bottlefarm.train import farm as F  # noqa: E402
+from bottlefarm.train import ppo, rollout  # noqa: E402
+from bottlefarm.train.sweep import load_sweep  # noqa: E402
 
 cfg = load_sweep(sys.argv[1], ["out=/tmp/profile_chunk", *sys.argv[3:]])
 farm = F.build_farm(cfg)

@@ -1,0 +1,106 @@
+#!/usr/bin/env bash
+# The benchmark rows of docs/benchmarks.md, one JSON per row:
+#
+#   bash scripts/gpu/run.sh ROW [ROW ...]          # e.g. bash scripts/gpu/run.sh env farm_paper
+#   bash scripts/gpu/run.sh all                    # every row below, in this order
+#   SMOKE=1 bash scripts/gpu/run.sh all            # tiny sizes, to check the commands on a CPU
+#
+# Each row writes $OUT/ROW_CARD.json (OUT defaults to results/bench, or to /tmp/bottlefarm_smoke
+# with SMOKE=1; CARD is the accelerator's short name: h100, h200, h100x2 for two cards, cpu).
+# Every timed row is cold: a fresh process with its own empty compilation cache under
+# $CACHE/ROW ($CACHE defaults to .cache/bench), except farm_paper_warm, which reruns the study on
+# the cache that farm_paper filled (a researcher's second run).
+#
+# Rows:
+#   env                   bottlefarm bench env, unscrew_thread at 1k, 4k, 16k and 32k worlds
+#   farm_paper            bench farm, configs/paper.yaml (100 runs DR), with the SB3 baseline
+#   farm_paper_repeat     the same study in a second fresh process, own empty cache, no SB3
+#   farm_paper_warm       the same study on farm_paper's filled compilation cache, no SB3
+#   farm_kinematic        bench farm, configs/paper_kinematic.yaml, with the SB3 baseline
+#   farm_no_dr            bench farm, configs/paper_no_dr.yaml (arm dynamics), no SB3
+#   farm_paper_autotune0  farm_paper with XLA_FLAGS=--xla_gpu_autotune_level=0, no SB3
+#   farm_paper_par16      farm_paper with XLA_FLAGS=--xla_gpu_force_compilation_parallelism=16
+#   farm_paper_cmdbuf     farm_paper with while loops as CUDA-graph nodes
+#                         (XLA_FLAGS=--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL)
+#   profile_chunk         scripts/gpu/profile_chunk.py configs/paper.yaml: compile and run time
+#                         of the update's pieces
+# A row's time limit is ROW_S seconds if set (e.g. farm_paper_S=300), else the default below.
+set -o pipefail
+cd "$(dirname "$0")/../.." || exit 1
+ALL="env farm_paper farm_paper_repeat farm_paper_warm farm_kinematic farm_no_dr farm_paper_autotune0
+farm_paper_par16 farm_paper_cmdbuf profile_chunk"
+[ $# -eq 0 ] && { sed -n '2,/^set -o/p' "$0" | sed '$d'; exit 2; }
+[ "$1" = all ] && set -- $ALL
+for row in "$@"; do
+  case " $(echo $ALL) " in *" $row "*) ;; *) echo "run.sh: unknown row '$row'; rows: $(echo $ALL)" >&2; exit 2;; esac
+done
+
+if [ -n "$SMOKE" ]; then OUT="${OUT:-/tmp/bottlefarm_smoke}"; else OUT="${OUT:-results/bench}"; fi
+source scripts/gpu/setup.sh || exit 1
+mkdir -p "$OUT" && OUT="$(cd "$OUT" && pwd)"
+CACHE="${CACHE:-$PWD/.cache/bench}"
+CARD="$(card)"
+echo "card: $CARD; writing $OUT/ROW_$CARD.json"
+
+# Tiny sizes with SMOKE=1: the same code paths (configs, flags, SB3) in seconds instead of minutes.
+if [ -n "$SMOKE" ]; then
+  ENV_SIZES="4"; ENV_STEPS=2
+  SETS=(n_runs=2 total_timesteps=128 ppo.n_envs=4 ppo.n_steps=16 ppo.batch_size=32 ppo.n_epochs=2
+        chunk_updates=2)
+  SB3=(--sb3-steps 64 --sb3-procs 2)
+else
+  ENV_SIZES="1024 4096 16384 32768"; ENV_STEPS=20
+  SETS=()
+  SB3=(--sb3-steps 2048)
+fi
+
+FARM_SETS=(); for kv in "${SETS[@]}"; do FARM_SETS+=(--set "$kv"); done
+
+# limit ROW SECONDS: the row's time limit, ROW_S if set; with SMOKE=1 at least 900 s (CPU compiles).
+limit() { local v="${1}_S" s="$2"; [ -n "$SMOKE" ] && [ "$s" -lt 900 ] && s=900; echo "${!v:-$s}"; }
+cold() { rm -rf "$CACHE/$1"; export BOTTLEFARM_JAX_CACHE="$CACHE/$1"; }
+# xla_ok FLAGS: does this jaxlib accept the flags? (An unknown XLA flag aborts the process.)
+xla_ok() { XLA_FLAGS="$1" python3 -c "import jax.numpy as j; j.ones(2).block_until_ready()" >/dev/null 2>&1; }
+# farm ROW SECONDS CONFIG [bench farm flags]: one cold `bench farm` into $OUT/ROW_CARD.json,
+# its summary lines kept (no progress bar).
+farm() {
+  local row=$1 s=$2 config=$3; shift 3
+  timeout "$s" python3 -m bottlefarm.cli bench farm --config "configs/$config.yaml" \
+    --out "$OUT/${row}_$CARD.json" "${FARM_SETS[@]}" "$@" 2>&1 \
+    | nowarp | tr '\r' '\n' | grep -v "^ *[0-9]*%\|it/s" | tail -8
+}
+flagged() {  # flagged ROW FLAGS: the DR study cold with XLA_FLAGS
+  if ! xla_ok "$2"; then echo "$1: this jaxlib does not accept XLA_FLAGS=$2; skipped"; return 1; fi
+  cold "$1"; XLA_FLAGS="$2" farm "$1" "$(limit "$1" 150)" paper --no-sb3
+}
+
+status=0
+for row in "$@"; do
+  echo "== $row"
+  case $row in
+    env)
+      cold env
+      timeout "$(limit env 400)" python3 -m bottlefarm.cli bench env --batch-sizes $ENV_SIZES \
+        --steps $ENV_STEPS --out "$OUT/env_$CARD.json" 2>&1 | nowarp ;;
+    farm_paper) cold farm_paper; farm farm_paper "$(limit farm_paper 300)" paper "${SB3[@]}" ;;
+    farm_paper_repeat) cold farm_paper_repeat; farm farm_paper_repeat "$(limit farm_paper_repeat 150)" paper --no-sb3 ;;
+    farm_paper_warm)
+      if [ ! -d "$CACHE/farm_paper" ]; then echo "farm_paper_warm: run farm_paper first (its cache)"; false
+      else export BOTTLEFARM_JAX_CACHE="$CACHE/farm_paper"
+        farm farm_paper_warm "$(limit farm_paper_warm 120)" paper --no-sb3; fi ;;
+    farm_kinematic) cold farm_kinematic; farm farm_kinematic "$(limit farm_kinematic 150)" paper_kinematic "${SB3[@]}" ;;
+    farm_no_dr) cold farm_no_dr; farm farm_no_dr "$(limit farm_no_dr 120)" paper_no_dr --no-sb3 ;;
+    farm_paper_autotune0) flagged farm_paper_autotune0 --xla_gpu_autotune_level=0 ;;
+    farm_paper_par16) flagged farm_paper_par16 --xla_gpu_force_compilation_parallelism=16 ;;
+    farm_paper_cmdbuf) flagged farm_paper_cmdbuf --xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL ;;
+    profile_chunk)
+      export BOTTLEFARM_JAX_CACHE=off
+      timeout "$(limit profile_chunk 200)" python3 scripts/gpu/profile_chunk.py configs/paper.yaml \
+        "$OUT/profile_chunk_$CARD.json" "${SETS[@]}" 2>&1 | nowarp ;;
+  esac
+  rc=$?
+  if [ $rc -ne 0 ]; then echo "$row: failed (exit $rc; 124 = over its time limit)"; status=1; fi
+  unset BOTTLEFARM_JAX_CACHE
+done
+ls -la "$OUT"
+exit $status
