@@ -13,3 +13,30 @@ def assert_same_state(a: pathlib.Path, b: pathlib.Path) -> None:
         assert za.files == zb.files
         for k in za.files:
             np.testing.assert_array_equal(za[k], zb[k], err_msg=k)
+
+
+def read_scalars(run_dir: pathlib.Path) -> dict[str, list[tuple[int, float]]]:
+    """Every scalar of a TensorBoard run folder's event files: {tag: [(step, value), ...]} in file
+    order, read as TensorBoard reads TFRecords (length, masked CRC-32C of it, Event proto, CRC)."""
+    import struct
+
+    from bottlefarm.train import tb_log
+
+    tb_log.summary_writer_class()  # tensorboardX's import, without torch
+    from tensorboardX.proto.event_pb2 import Event
+    from tensorboardX.record_writer import masked_crc32c
+
+    scalars: dict[str, list[tuple[int, float]]] = {}
+    for path in sorted(pathlib.Path(run_dir).glob("events.out.tfevents.*")):
+        data, at = path.read_bytes(), 0
+        while at < len(data):
+            header = data[at:at + 8]
+            (length,) = struct.unpack("<Q", header)
+            assert struct.unpack("<I", data[at + 8:at + 12])[0] == masked_crc32c(header), path
+            body = data[at + 12:at + 12 + length]
+            assert struct.unpack("<I", data[at + 12 + length:at + 16 + length])[0] == masked_crc32c(body)
+            at += 16 + length
+            event = Event.FromString(body)
+            for value in event.summary.value:
+                scalars.setdefault(value.tag, []).append((int(event.step), float(value.simple_value)))
+    return scalars

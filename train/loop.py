@@ -1,8 +1,9 @@
 """The thin Python loop over jitted chunks: `run_sweep(cfg)` trains a sweep to `results/<sweep>/`.
 
-After every chunk of `cfg.chunk_updates` updates it appends the chunk's metrics to
-metrics.csv, rewrites each run's checkpoint (and its best one), then the whole state and
-status.json (layout in `train.results`). A kill loses at most the chunk in flight;
+After every chunk of `cfg.chunk_updates` updates it appends the chunk's metrics to metrics.csv
+and to each run's TensorBoard events (`train.tb_log`), rewrites each run's checkpoint (and its
+best one), then the whole state and status.json (layout in `train.results`). A kill loses at
+most the chunk in flight;
 `run_sweep(cfg, resume=True)` continues from `state.npz` and gives bit-identical results to an
 uninterrupted run (the state holds params, Adam moments, env states and keys).
 """
@@ -20,6 +21,7 @@ import jax
 import numpy as np
 
 from bottlefarm.train import results as R
+from bottlefarm.train import tb_log
 from bottlefarm.train.sweep import SweepConfig, dr_ranges, load_sweep, save_resolved
 
 REWARD_KEY = "rollout/ep_rew_mean"
@@ -124,9 +126,12 @@ def run_sweep(cfg: SweepConfig, *, resume: bool = False, env: Any = None, show_p
         failed = farm.shard(np.pad(saved["failed"], (0, farm.n_slots - cfg.n_runs), mode="edge"))
         progress = {k: np.array(v) for k, v in saved.items()}
         R.truncate_metrics(out / "metrics.csv", int(progress["updates_done"]))
+        if writer:
+            tb_log.rebuild(out, int(progress["updates_done"]))
     else:
         if writer:
             save_resolved(cfg, out / "config.yaml")
+            tb_log.drop_after(out / "tb", 0)  # files of an earlier sweep whose first chunk never landed
         farm.start_compile()  # in worker threads, overlapping the init
         state, failed = farm.init_state()
         progress = {"updates_done": np.int64(0), "failed": np.zeros(cfg.n_runs, bool),
@@ -160,8 +165,9 @@ def run_sweep(cfg: SweepConfig, *, resume: bool = False, env: Any = None, show_p
             steps_this_call += n * spu * cfg.n_runs
             chunks += 1
             if writer:
-                R.append_metrics(out / "metrics.csv",
-                                 R.metric_rows(metrics, first_update, progress["failed_at"]))
+                rows = list(R.metric_rows(metrics, first_update, progress["failed_at"]))
+                R.append_metrics(out / "metrics.csv", rows)
+                tb_log.write_rows(out / "tb", rows)
                 _write_checkpoints(cfg, farm, params, progress, metrics[REWARD_KEY][:, -1],
                                    hparams)
                 R.save_state(out / "state.npz", farm.host_state(state), progress)

@@ -1,0 +1,101 @@
+"""TensorBoard event files of a sweep, one folder per run, under stable-baselines3's tags.
+
+    results/<sweep>/tb/run_007/events.out.tfevents.<time>.<host>.updates_000015
+
+Each run's scalars are written with SB3's tags (`rollout/ep_rew_mean`, `train/approx_kl`, ...:
+the metrics.csv column names, which are SB3's logger keys) at step = the run's env timesteps
+(`time/total_timesteps`, SB3's `num_timesteps`), so `tensorboard --logdir results/` overlays the
+farm's runs with SB3 runs of one's own. The keys SB3 keeps out of TensorBoard
+(`time/total_timesteps`, `train/n_updates`) are left out here too, and so are NaN values (an
+update before any episode ended, a failed run's updates): SB3 records no value there.
+
+Every chunk adds one event file per run holding that chunk's updates; its name ends in
+`.updates_<first update>`. `--resume` deletes the files of chunks beyond `state.npz` (a chunk
+whose state never landed), so no update is written twice; a sweep folder without a `tb/`
+folder gets one from its metrics.csv.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import pathlib
+import re
+import sys
+from collections.abc import Iterable, Mapping
+
+NOT_IN_TENSORBOARD = ("run", "update", "env_steps", "failed", "time/total_timesteps",
+                      "train/n_updates")
+"""metrics.csv columns that are no TensorBoard scalar (bookkeeping, or SB3's exclude="tensorboard")."""
+
+_SUFFIX = re.compile(r"\.updates_(\d+)$")
+
+
+def summary_writer_class() -> type:
+    """`tensorboardX.SummaryWriter`, imported without torch where torch is not loaded yet.
+
+    tensorboardX's writer imports torch whenever it is installed (SB3 installs it), only to
+    accept torch tensors; the farm logs Python floats and never calls torch, so a training
+    process would load that whole library (hundreds of MB) for nothing. While tensorboardX
+    imports, `sys.modules["torch"] = None` makes its `import torch` fail as if torch were absent
+    (the case tensorboardX handles); the entry is removed afterwards, so a later `import torch`
+    works as usual.
+    """
+    if "tensorboardX" not in sys.modules and "torch" not in sys.modules:
+        sys.modules["torch"] = None  # type: ignore[assignment]
+        try:
+            import tensorboardX
+        finally:
+            del sys.modules["torch"]
+    import tensorboardX
+
+    return tensorboardX.SummaryWriter
+
+
+def run_folder(tb_dir: pathlib.Path, run: int) -> pathlib.Path:
+    """`tb/run_007/`: one TensorBoard run per farm run, named like its checkpoint folder."""
+    return pathlib.Path(tb_dir) / f"run_{run:03d}"
+
+
+def write_rows(tb_dir: pathlib.Path, rows: Iterable[Mapping[str, object]]) -> None:
+    """Write metrics.csv rows (dicts of column -> value, as `results.metric_rows` yields or
+    `csv.DictReader` reads) as scalars: one new event file per run, named after its first update."""
+    SummaryWriter = summary_writer_class()
+    by_run: dict[int, list[Mapping[str, object]]] = {}
+    for row in rows:
+        by_run.setdefault(int(row["run"]), []).append(row)
+    for run, run_rows in sorted(by_run.items()):
+        first = min(int(r["update"]) for r in run_rows)
+        writer = SummaryWriter(str(run_folder(tb_dir, run)), filename_suffix=f".updates_{first:06d}")
+        try:
+            for row in sorted(run_rows, key=lambda r: int(r["update"])):
+                step = int(row["env_steps"])
+                for tag, raw in row.items():
+                    value = float(raw)
+                    if tag not in NOT_IN_TENSORBOARD and math.isfinite(value):
+                        writer.add_scalar(tag, value, global_step=step)
+        finally:
+            writer.close()
+
+
+def drop_after(tb_dir: pathlib.Path, max_update: int) -> None:
+    """Delete the event files whose first update is beyond `max_update` (chunks lost to a kill)."""
+    for path in pathlib.Path(tb_dir).glob("run_*/events.out.tfevents.*"):
+        match = _SUFFIX.search(path.name)
+        if match and int(match.group(1)) > max_update:
+            path.unlink()
+
+
+def rebuild(folder: pathlib.Path, max_update: int) -> None:
+    """Make `folder/tb/` hold exactly the updates 1..max_update of `folder/metrics.csv`: drop the
+    files of later chunks, or write every row where the sweep has no `tb/` folder yet."""
+    tb_dir = pathlib.Path(folder) / "tb"
+    if tb_dir.is_dir():
+        drop_after(tb_dir, max_update)
+        return
+    path = pathlib.Path(folder) / "metrics.csv"
+    if not path.exists():
+        return
+    with open(path, newline="") as f:
+        rows = [r for r in csv.DictReader(f) if int(r["update"]) <= max_update]
+    write_rows(tb_dir, rows)
