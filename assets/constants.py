@@ -99,8 +99,8 @@ FULL_TASK_BOTTLE_XY_M = (0.65, 0.10)  # nominal bottle placement on the table
 # Fig. 9 pre-unscrew pose: left grasp frame at the bottle body's centre (0.45, 0, 0.85), its
 # approach axis along -y; right grasp frame at the cap centre 0.10 m above, pointing down.
 # Found by damped-least-squares IK over random seeds, keeping the seeds whose grippers can
-# each turn furthest about the vertical in the unscrewing direction (right about 1.9 rad
-# clockwise, left about 1.6 rad counter-clockwise seen from above: together more than pi).
+# each turn furthest about the vertical in the unscrewing direction (right clockwise, left
+# counter-clockwise seen from above), so that together they cover the pi an opening needs.
 BOTTLE_XY_M = (0.45, 0.0)
 LEFT_GRASP_Z_M = 0.85
 CAP_ABOVE_GRASP_M = 0.10

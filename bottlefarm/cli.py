@@ -296,7 +296,7 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     from bottlefarm.mjx_env.xla import prepare_jax
 
-    prepare_jax()  # MUJOCO_GL=egl; XLA flags only if JAX is not imported yet
+    prepare_jax()  # MUJOCO_GL=egl where libEGL is found; XLA flags only if JAX is not imported yet
     if "jax" not in sys.modules:  # in-process callers (tests) keep their own JAX config
         enable_compile_cache()
     if argv[:1] == ["gap"]:  # its own parsers (evaluation.gap / evaluation.robustness) take the rest

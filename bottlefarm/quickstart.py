@@ -18,8 +18,9 @@ import time
 from bottlefarm.mjx_env.xla import prepare_jax
 
 
-# What the steps after training import, found (not imported: OMPL 1.7 must stay out of this
-# process, see pipeline/planning.py) before any compile, so a missing one fails in seconds.
+# What the steps after training import, found before any compile (so a missing one fails
+# at once) but not imported: OMPL 1.7.0's wheel segfaults at interpreter exit after any
+# `import ompl`, so only pipeline/planning.py's worker process imports it.
 STEP_MODULES = {"stable_baselines3": "deploy", "torch": "deploy", "pinocchio": "pipeline (pin)",
                 "ompl": "pipeline (ompl==1.7.0)", "cv2": "pipeline (opencv-python-headless)",
                 "rerun": "pipeline (rerun-sdk)", "matplotlib": "figures"}
