@@ -4,7 +4,7 @@ train a sweep (configs/quick.yaml on a CPU, configs/paper.yaml where a GPU is se
 -> seed comparison -> deploy the best run to an SB3 zip -> full-task pipeline (Table 1, .rrd)
 -> sim-to-real gap (Fig. 11). Everything goes under one folder (default results/quickstart),
 which is never overwritten without --force. `--sweep DIR` starts from a sweep trained before
-(e.g. `configs/paper.yaml` on a GPU machine, copied here) instead of training one.
+(e.g. `configs/paper.yaml` trained on a GPU elsewhere and copied here) instead of training one.
 """
 
 from __future__ import annotations
