@@ -2,8 +2,9 @@
 # The project's test command (what the README and CI run): the default, CPU-only suite.
 set -uo pipefail
 export MUJOCO_GL="${MUJOCO_GL:-egl}"
-# LLVM at -O1 (as the farm compiles for a CPU, `train.farm.HOST_COMPILER_OPTIONS`): the same
-# values, shorter compiles (MJX's DR step: 31.0 -> 27.3 s on the 2-core CPU, as fast to run).
+# XLA's CPU scheduler flag: see mjx_env/xla.py (vmapped MJX steps can deadlock without it).
+# LLVM at -O1, as the farm compiles for a CPU (`train.farm.HOST_COMPILER_OPTIONS`): shorter
+# compiles, and the tests' verdicts hold at every optimization level.
 export XLA_FLAGS="${XLA_FLAGS:---xla_cpu_enable_concurrency_optimized_scheduler=false --xla_backend_optimization_level=1}"
 python -m pytest -q "$@"
 rc=$?
