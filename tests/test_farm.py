@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 from bottlefarm import cli
-from tests.sweep_checks import assert_same_state
 from bottlefarm.train import loop, results, sweep
+from tests.sweep_checks import assert_same_state
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 SETS = ["n_runs=4", "total_timesteps=6144", "chunk_updates=2"]  # 12 updates = 6 chunks of 2

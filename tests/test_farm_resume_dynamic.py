@@ -12,9 +12,9 @@ import pathlib
 import jax
 import numpy as np
 
-from tests.sweep_checks import assert_same_state
 from bottlefarm.train import farm as F
 from bottlefarm.train import loop, results, sweep
+from tests.sweep_checks import assert_same_state
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 SETS = ["n_runs=1", "ppo.n_envs=2", "ppo.n_steps=8", "ppo.n_epochs=1", "ppo.batch_size=16",

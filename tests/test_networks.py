@@ -7,10 +7,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from tests.toy_env import ReachEnv
 from bottlefarm.train import ppo
 from bottlefarm.train.config import PPOConfig
 from bottlefarm.train.networks import orthogonal
+from tests.toy_env import ReachEnv
 
 
 @pytest.mark.parametrize("shape", [(24, 64), (64, 64), (64, 2), (64, 1), (3, 5)])

@@ -1,12 +1,16 @@
 """Figures and tables from `results/<sweep>/metrics.csv`: the paper's Fig. 10 and a run comparison.
 
 Fig. 10: (a) episode length and (b) episode reward (SB3's `rollout/ep_len_mean`,
-`rollout/ep_rew_mean`) over env steps, mean +- std across the runs of a sweep; several sweeps
-overlaid. Runs marked failed (diverged) are left out of the curves and counted in the legend.
+`rollout/ep_rew_mean`: means over the run's last W = `ppo.stats_window` (100) finished episodes)
+over env steps, mean +- std across the runs of a sweep; several sweeps overlaid. Early updates
+average the few episodes that already ended (the short ones), so a sweep's curve starts at the
+first update where every healthy run's window holds W episodes (`window_full`). Runs marked
+failed (diverged) are left out of the curves and counted in the legend.
 
 Compare: per run, the final ep_rew_mean, the env steps to converge, the final success rate
 and the best checkpoint. "Converged" is the first update whose ep_rew_mean lies within
 `tol` (5%) of |plateau| of the plateau, the mean over the last 10% of updates (at least one).
+Failed and unconverged runs are drawn with their own markers and counted in the legend.
 """
 
 from __future__ import annotations
@@ -19,9 +23,14 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from bottlefarm.train.keyvalue import load_yaml
 from bottlefarm.train.results import read_metrics
 
 REWARD, LENGTH, SUCCESS = "rollout/ep_rew_mean", "rollout/ep_len_mean", "rollout/success_rate"
+EPISODES = "time/episodes"
+"""Column of the episodes a run has finished so far (SB3's key for that count), where logged."""
+DEFAULT_WINDOW = 100
+"""SB3's `stats_window_size`, for a results folder without config.yaml."""
 
 
 def _matplotlib():
@@ -47,6 +56,14 @@ def load_sweep_metrics(folder: str | pathlib.Path) -> tuple[str, dict[str, np.nd
     return name, read_metrics(path)
 
 
+def stats_window(folder: str | pathlib.Path) -> int:
+    """W, the finished episodes behind each ep_*_mean: config.yaml's `ppo.stats_window`."""
+    path = pathlib.Path(folder) / "config.yaml"
+    if not path.exists():
+        return DEFAULT_WINDOW
+    return int((load_yaml(path.read_text()).get("ppo") or {}).get("stats_window", DEFAULT_WINDOW))
+
+
 def _load_all(folders) -> list[tuple[str, dict[str, np.ndarray]]]:
     """load_sweep_metrics of each folder; a sweep name seen twice is labelled by its folder."""
     loaded = [load_sweep_metrics(f) for f in folders]
@@ -59,13 +76,29 @@ def _healthy(m: dict[str, np.ndarray]) -> np.ndarray:
     return ~(m["failed"] > 0).any(axis=1)
 
 
-def curves(m: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """Mean and std across healthy runs, per update: env_steps, {len,rew}_{mean,std}."""
+def window_full(m: dict[str, np.ndarray], window: int) -> tuple[np.ndarray, bool]:
+    """([n_runs, n_updates] bool: the update's episode window holds `window` episodes, exact).
+
+    Exact (True) where metrics.csv has the `time/episodes` column. A metrics.csv without it
+    (written before the count was logged) gets the one bound its columns prove: `window`
+    episodes of mean length ep_len_mean took `window * ep_len_mean` of the run's env steps, so
+    an update with fewer env steps has a partial window; others count as full (exact: False).
+    """
+    if EPISODES in m:
+        return np.nan_to_num(m[EPISODES], nan=-1.0) >= window, True
+    with np.errstate(invalid="ignore"):
+        return m["env_steps"] >= window * np.nan_to_num(m[LENGTH], nan=np.inf), False
+
+
+def curves(m: dict[str, np.ndarray], window: int = DEFAULT_WINDOW) -> dict[str, np.ndarray]:
+    """Per update: env_steps, `full` (every healthy run's window holds `window` episodes) and
+    {len,rew}_{mean,std} across the healthy runs, NaN where not `full`."""
     ok = _healthy(m)
-    out = {"env_steps": np.nanmax(m["env_steps"], axis=0)}
+    full = window_full(m, window)[0][ok].all(axis=0) & ok.any()
+    out = {"env_steps": np.nanmax(m["env_steps"], axis=0), "full": full}
     for key, short in ((LENGTH, "len"), (REWARD, "rew")):
-        x = m[key][ok]
-        with warnings.catch_warnings():  # an update before any episode ended is all-NaN
+        x = np.where(full, m[key][ok], np.nan)
+        with warnings.catch_warnings():  # the updates before `full` are all-NaN
             warnings.simplefilter("ignore", RuntimeWarning)
             out[f"{short}_mean"] = np.nanmean(x, axis=0)
             out[f"{short}_std"] = np.nanstd(x, axis=0)
@@ -73,28 +106,42 @@ def curves(m: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
 
 
 def fig10(folders: Sequence[str | pathlib.Path], out: str | pathlib.Path = "fig10.png"):
-    """Fig. 10 PNG at `out` and the curves as CSV beside it; returns both paths."""
+    """Fig. 10 PNG at `out` and the curves as CSV beside it (one row per sweep and update,
+    `window_full` 0 and NaN values before the curve starts); returns both paths."""
     plt = _matplotlib()
     out = pathlib.Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig, (ax_len, ax_rew) = plt.subplots(1, 2, figsize=(11, 4))
-    rows = []
-    for name, m in _load_all(folders):
-        c = curves(m)
+    fig, (ax_len, ax_rew) = plt.subplots(1, 2, figsize=(11, 4.6))
+    rows, windows, bounded = [], set(), []
+    for folder, (name, m) in zip(folders, _load_all(folders)):
+        window = stats_window(folder)
+        windows.add(window)
+        if not window_full(m, window)[1]:
+            bounded.append(name)
+        c = curves(m, window)
         n_ok, n_all = int(_healthy(m).sum()), m["run"].shape[0]
-        label = f"{name} ({n_ok} runs" + (f", {n_all - n_ok} failed)" if n_ok < n_all else ")")
-        x = np.concatenate([[0], c["env_steps"]])
+        label = f"{name} ({n_ok} runs" + (f", {n_all - n_ok} failed" if n_ok < n_all else "")
+        label += ")" if c["full"].any() else f"; no update with {window} episodes)"
         for ax, short in ((ax_len, "len"), (ax_rew, "rew")):
-            mean = np.concatenate([[np.nan], c[f"{short}_mean"]])
-            std = np.concatenate([[np.nan], c[f"{short}_std"]])
-            (line,) = ax.plot(x, mean, label=label)
-            ax.fill_between(x, mean - std, mean + std, alpha=0.25, color=line.get_color())
+            mean, std = c[f"{short}_mean"], c[f"{short}_std"]
+            (line,) = ax.plot(c["env_steps"], mean, label=label)
+            ax.fill_between(c["env_steps"], mean - std, mean + std, alpha=0.25, color=line.get_color())
         for j, steps in enumerate(c["env_steps"]):
             rows.append({"sweep": name, "env_steps": int(steps), "n_runs": n_ok,
+                         "window_full": int(c["full"][j]),
                          **{k: float(c[k][j]) for k in ("len_mean", "len_std", "rew_mean",
                                                          "rew_std")}})
-    ax_len.set(title="(a) episode length", xlabel="env steps", ylabel="ep_len_mean (steps)")
-    ax_rew.set(title="(b) episode reward", xlabel="env steps", ylabel="ep_rew_mean")
+    w = "/".join(str(x) for x in sorted(windows))
+    ax_len.set(title="(a) episode length", xlabel="env steps",
+               ylabel=f"ep_len_mean (steps, last {w} episodes)")
+    ax_rew.set(title="(b) episode reward", xlabel="env steps",
+               ylabel=f"ep_rew_mean (last {w} episodes)")
+    caption = (f"mean +- std over healthy runs; each curve starts where every run's window holds "
+               f"{w} finished episodes")
+    if bounded:
+        caption += (f"\n{', '.join(bounded)}: no episode count logged, only updates with fewer "
+                    f"env steps than {w} x ep_len_mean are left out")
+    fig.suptitle(caption, fontsize=9)
     for ax in (ax_len, ax_rew):
         ax.set_xlim(left=0)
         ax.grid(alpha=0.3)
@@ -120,13 +167,17 @@ def steps_to_converge(reward: np.ndarray, env_steps: np.ndarray, tol: float = 0.
 
 def run_table(folder: str | pathlib.Path, tol: float = 0.05, name: str | None = None,
               m: dict[str, np.ndarray] | None = None) -> tuple[str, list[dict]]:
-    """(sweep name, one row per run: final reward, steps to converge, success, best ckpt)."""
+    """(sweep name, one row per run: final reward, steps to converge, success, best ckpt).
+
+    `last_reward` is the run's last finite ep_rew_mean (for a failed run: before it failed) and
+    `env_steps` the steps it trained; a failed run's final values are NaN."""
     folder = pathlib.Path(folder)
     if m is None:
         name, m = load_sweep_metrics(folder)
     rows = []
     for i, run in enumerate(m["run"][:, 0].astype(int)):
         failed = bool((m["failed"][i] > 0).any())
+        finite = m[REWARD][i][np.isfinite(m[REWARD][i])]
         best_json = folder / "checkpoints" / f"run_{run:03d}" / "best.json"
         best = json.loads(best_json.read_text()) if best_json.exists() else None
         rows.append({
@@ -135,6 +186,8 @@ def run_table(folder: str | pathlib.Path, tol: float = 0.05, name: str | None = 
             "steps_to_converge": float("nan") if failed else
             steps_to_converge(m[REWARD][i], m["env_steps"][i], tol),
             "success_rate": float("nan") if failed else float(m[SUCCESS][i, -1]),
+            "last_reward": float(finite[-1]) if finite.size else float("nan"),
+            "env_steps": int(np.nanmax(m["env_steps"][i])),
             "best_reward": best["ep_rew_mean"] if best else float("nan"),
             "best_checkpoint": str(best_json.with_suffix(".npz")) if best else "",
         })
@@ -147,6 +200,50 @@ def _fmt(v) -> str:
     return str(v)
 
 
+TEXT_COLUMNS = ("sweep", "best_checkpoint")
+"""Left-aligned table columns; the others (numbers, flags) are right-aligned."""
+
+
+def format_table(rows: Sequence[dict], cols: Sequence[str]) -> list[str]:
+    """A header line and one line per row, each column as wide as its widest cell."""
+    cells = [[_fmt(r[c]) for c in cols] for r in rows]
+    widths = [max([len(c)] + [len(line[i]) for line in cells]) for i, c in enumerate(cols)]
+
+    def line(values):
+        return "  ".join(v.ljust(w) if c in TEXT_COLUMNS else v.rjust(w)
+                         for c, v, w in zip(cols, values, widths)).rstrip()
+
+    return [line(list(cols))] + [line(values) for values in cells]
+
+
+RUN_COLUMNS = ("sweep", "run", "failed", "final_reward", "steps_to_converge", "success_rate",
+               "best_reward", "best_checkpoint")
+"""Columns of compare's per-run table."""
+
+
+def _summary(name: str, rows: list[dict]) -> dict:
+    """One sweep's line of compare's "across sweeps" table (means over the runs with a final
+    reward; `unconverged` counts the healthy runs without steps to converge)."""
+    healthy = [r for r in rows if not r["failed"]]
+    ok = [r for r in healthy if np.isfinite(r["final_reward"])]
+    best = max(ok, key=lambda r: r["final_reward"]) if ok else None
+    finals = np.array([r["final_reward"] for r in ok])
+    conv = np.array([r["steps_to_converge"] for r in ok])
+    succ = np.array([r["success_rate"] for r in ok])
+    return {
+        "sweep": name, "runs": len(rows), "failed": len(rows) - len(healthy),
+        "unconverged": sum(not np.isfinite(r["steps_to_converge"]) for r in healthy),
+        "final_reward_mean": float(finals.mean()) if ok else float("nan"),
+        "final_reward_std": float(finals.std()) if ok else float("nan"),
+        "steps_to_converge_mean": float(np.nanmean(conv)) if np.isfinite(conv).any()
+        else float("nan"),
+        "success_rate_mean": float(np.nanmean(succ)) if np.isfinite(succ).any()
+        else float("nan"),
+        "best_run": best["run"] if best else -1,
+        "best_final_reward": best["final_reward"] if best else float("nan"),
+    }
+
+
 def compare(folders: Sequence[str | pathlib.Path], out: str | pathlib.Path = "compare.png",
             converge_tol: float = 0.05) -> tuple[str, list[pathlib.Path]]:
     """Text table (per run, best run, across sweeps), a PNG at `out` and a CSV beside it."""
@@ -154,59 +251,83 @@ def compare(folders: Sequence[str | pathlib.Path], out: str | pathlib.Path = "co
     out = pathlib.Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     tables = [run_table(f, converge_tol, name, m) for f, (name, m) in zip(folders, _load_all(folders))]
-    cols = ["sweep", "run", "failed", "final_reward", "steps_to_converge", "success_rate",
-            "best_reward", "best_checkpoint"]
-    lines = ["  ".join(f"{c:>17}" if c != "best_checkpoint" else c for c in cols)]
-    summary = []
-    for name, rows in tables:
-        for r in rows:
-            lines.append("  ".join(f"{_fmt(r[c]):>17}" if c != "best_checkpoint" else r[c]
-                                   for c in cols))
-        ok = [r for r in rows if not r["failed"] and np.isfinite(r["final_reward"])]
-        best = max(ok, key=lambda r: r["final_reward"]) if ok else None
-        finals = np.array([r["final_reward"] for r in ok])
-        conv = np.array([r["steps_to_converge"] for r in ok])
-        succ = np.array([r["success_rate"] for r in ok])
-        summary.append({
-            "sweep": name, "runs": len(rows), "failed": len(rows) - len(ok),
-            "final_reward_mean": float(finals.mean()) if ok else float("nan"),
-            "final_reward_std": float(finals.std()) if ok else float("nan"),
-            "steps_to_converge_mean": float(np.nanmean(conv)) if np.isfinite(conv).any()
-            else float("nan"),
-            "success_rate_mean": float(np.nanmean(succ)) if np.isfinite(succ).any()
-            else float("nan"),
-            "best_run": best["run"] if best else -1,
-            "best_final_reward": best["final_reward"] if best else float("nan"),
-        })
-    lines.append("")
-    lines.append("across sweeps:")
-    keys = list(summary[0])
-    lines.append("  ".join(f"{k:>22}" for k in keys))
-    for s in summary:
-        lines.append("  ".join(f"{_fmt(s[k]):>22}" for k in keys))
-    text = "\n".join(lines)
-
-    fig, (ax_r, ax_c) = plt.subplots(1, 2, figsize=(11, 4))
-    for k, (name, rows) in enumerate(tables):
-        ok = [r for r in rows if not r["failed"]]
-        jitter = np.linspace(-0.15, 0.15, max(len(ok), 1))[: len(ok)]
-        ax_r.scatter(k + jitter, [r["final_reward"] for r in ok], s=12)
-        ax_c.scatter(k + jitter, [r["steps_to_converge"] for r in ok], s=12)
-        ax_r.errorbar(k + 0.3, summary[k]["final_reward_mean"], summary[k]["final_reward_std"],
-                      fmt="o", color="k", capsize=4)
-    for ax, title in ((ax_r, "final ep_rew_mean per run"),
-                      (ax_c, f"env steps to converge ({100 * converge_tol:g}% of plateau)")):
-        ax.set_xticks(range(len(tables)), [n for n, _ in tables])
-        ax.set_title(title)
-        ax.grid(alpha=0.3)
-    fig.tight_layout()
+    summary = [_summary(name, rows) for name, rows in tables]
+    lines = format_table([r for _, rows in tables for r in rows], RUN_COLUMNS)
+    lines += ["", "across sweeps:", *format_table(summary, list(summary[0]))]
+    fig = compare_figure(tables, summary, converge_tol)
     fig.savefig(out, dpi=120)
     plt.close(fig)
     csv_path = out.with_suffix(".csv")
     _write_csv(csv_path, [r for _, rows in tables for r in rows])
     summary_path = out.with_name(out.stem + "_summary.json")
     summary_path.write_text(json.dumps(summary, indent=2))
-    return text, [out, csv_path, summary_path]
+    return "\n".join(lines), [out, csv_path, summary_path]
+
+
+def panel_points(tables: Sequence[tuple[str, list[dict]]]) -> dict[str, dict[str, list]]:
+    """What compare's panels draw: panel -> kind -> [(x, y)], x = sweep index + jitter.
+
+    reward: `ok` final ep_rew_mean of healthy runs; `failed` their last ep_rew_mean before
+    failing. converge: `converged` env steps to converge; `unconverged` healthy runs at the env
+    steps they trained (a lower bound); `failed` with y NaN. A NaN y (no value) is drawn on the
+    panel's bottom edge."""
+    points = {"reward": {"ok": [], "failed": []},
+              "converge": {"converged": [], "unconverged": [], "failed": []}}
+    for k, (_, rows) in enumerate(tables):
+        xs = k + np.linspace(-0.15, 0.15, max(len(rows), 1))[: len(rows)]
+        for x, r in zip(xs, rows):
+            x = float(x)
+            if r["failed"]:
+                points["reward"]["failed"].append((x, r["last_reward"]))
+                points["converge"]["failed"].append((x, float("nan")))
+                continue
+            points["reward"]["ok"].append((x, r["final_reward"]))
+            if np.isfinite(r["steps_to_converge"]):
+                points["converge"]["converged"].append((x, r["steps_to_converge"]))
+            else:
+                points["converge"]["unconverged"].append((x, float(r["env_steps"])))
+    return points
+
+
+_FAILED = dict(s=30, marker="x", color="C3")
+_STYLE = {  # (panel, kind) -> (scatter style, legend text)
+    ("reward", "ok"): (dict(s=14, marker="o", color="C0"), "healthy runs"),
+    ("reward", "failed"): (_FAILED, "failed: last ep_rew_mean before failing"),
+    ("converge", "converged"): (dict(s=14, marker="o", color="C0"), "converged"),
+    ("converge", "unconverged"): (dict(s=30, marker="^", facecolors="none", edgecolors="C1"),
+                                  "not converged: at env steps trained"),
+    ("converge", "failed"): (_FAILED, "failed (bottom edge)"),
+}
+
+
+def compare_figure(tables, summary, converge_tol: float):
+    """The comparison figure (matplotlib Figure): final reward and steps to converge per run,
+    every run drawn, the kinds of `panel_points` with their own markers and counts."""
+    plt = _matplotlib()
+    fig, (ax_r, ax_c) = plt.subplots(1, 2, figsize=(11, 4.4))
+    points = panel_points(tables)
+    for ax, panel in ((ax_r, "reward"), (ax_c, "converge")):
+        for kind, pts in points[panel].items():
+            style, text = _STYLE[panel, kind]
+            xy = np.array(pts, float).reshape(-1, 2)
+            edge = ~np.isfinite(xy[:, 1])
+            ax.scatter(xy[~edge, 0], xy[~edge, 1], label=f"{text} ({len(pts)})", **style)
+            if edge.any():  # no value: on the bottom edge, x in data units
+                ax.scatter(xy[edge, 0], np.full(edge.sum(), 0.02), transform=ax.get_xaxis_transform(),
+                           clip_on=False, **style)
+    for k, s in enumerate(summary):
+        ax_r.errorbar(k + 0.3, s["final_reward_mean"], s["final_reward_std"], fmt="o", color="k",
+                      capsize=4)
+    ticks = [f"{name}\n{s['runs'] - s['failed']}/{s['runs']} healthy"
+             for (name, _), s in zip(tables, summary)]
+    for ax, title in ((ax_r, "final ep_rew_mean per run (black: mean +- std of healthy)"),
+                      (ax_c, f"env steps to converge ({100 * converge_tol:g}% of plateau)")):
+        ax.set_xticks(range(len(tables)), ticks)
+        ax.set_title(title, fontsize=10)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig
 
 
 def _write_csv(path: pathlib.Path, rows: list[dict]) -> None:
