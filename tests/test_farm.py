@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 from bottlefarm import cli
-from bottlefarm.train import loop, results, sweep
-from tests.sweep_checks import assert_same_state
+from bottlefarm.train import loop, results, sweep, tb_log
+from tests.sweep_checks import assert_same_state, read_scalars
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 SETS = ["n_runs=4", "total_timesteps=6144", "chunk_updates=2"]  # 12 updates = 6 chunks of 2
@@ -98,13 +98,39 @@ def test_diverged_run_is_isolated(sweeps):
     assert not (sweeps["b"] / "checkpoints/run_003/best.npz").exists()
 
 
+def test_tensorboard_events_are_the_metrics_under_sb3_tags(sweeps):
+    """Each run's tb/run_NNN holds metrics.csv's values (float32) at its env steps, once each."""
+    sb3_tags = {"rollout/ep_rew_mean", "rollout/ep_len_mean", "rollout/success_rate",
+                "train/approx_kl", "train/loss", "train/policy_gradient_loss", "train/value_loss",
+                "train/entropy_loss", "train/clip_fraction", "train/explained_variance",
+                "train/learning_rate", "train/std"}
+    for folder in (sweeps["a"], sweeps["b"]):
+        assert sorted(p.name for p in (folder / "tb").iterdir()) == [f"run_{r:03d}" for r in range(4)]
+        for run in range(4):
+            want: dict[str, list] = {}
+            for r in rows(folder):
+                for tag, v in r.items():
+                    if r["run"] == str(run) and tag not in tb_log.NOT_IN_TENSORBOARD and np.isfinite(float(v)):
+                        want.setdefault(tag, []).append((int(r["env_steps"]), float(np.float32(v))))
+            got = read_scalars(tb_log.run_folder(folder / "tb", run))
+            assert got == want
+            if folder == sweeps["a"]:
+                assert set(got) >= sb3_tags and "train/n_updates" not in got
+                assert [s for s, _ in got["train/loss"]] == [512 * u for u in range(1, 13)]
+    assert read_scalars(tb_log.run_folder(sweeps["b"] / "tb", 3)) == {}  # failed in update 1
+
+
 def test_resume_is_bit_identical_and_deterministic(sweeps):
     """2 chunks, a kill that leaves a lost chunk's rows, resume 1 chunk == 3 chunks straight."""
     base = sweeps["base"]
     killed, straight = base / "killed", base / "straight"
     loop.run_sweep(config(killed), max_chunks=2, show_progress=False)
-    with open(killed / "metrics.csv", "a") as f:  # rows of a chunk whose state never landed
-        f.write("0,5,2560,0" + ",0.0" * 14 + "\n")
+    # rows and TensorBoard events of a chunk whose state never landed
+    header = rows(killed)[0]
+    lost = {**{k: "0.0" for k in header}, "run": "0", "update": "5", "env_steps": "2560", "failed": "0"}
+    with open(killed / "metrics.csv", "a", newline="") as f:
+        csv.DictWriter(f, fieldnames=list(header)).writerow(lost)
+    tb_log.write_rows(killed / "tb", [lost])
     with pytest.raises(loop.ResumeError, match="--resume"):
         loop.run_sweep(config(killed), show_progress=False)
     with pytest.raises(loop.ResumeError, match="config differs"):
@@ -113,6 +139,9 @@ def test_resume_is_bit_identical_and_deterministic(sweeps):
     loop.run_sweep(config(straight), max_chunks=3, show_progress=False)
     assert rows(killed) == rows(straight)
     assert_same_state(killed, straight)
+    for run in range(4):  # the lost chunk's events were dropped, none written twice
+        assert read_scalars(tb_log.run_folder(killed / "tb", run)) == \
+            read_scalars(tb_log.run_folder(straight / "tb", run))
     # determinism: a separate sweep of the same config gives the same first 6 updates
     assert rows(straight) == [r for r in rows(sweeps["a"]) if int(r["update"]) <= 6]
     other = base / "seed1"

@@ -2,6 +2,7 @@
 
     config.yaml            the fully resolved SweepConfig
     metrics.csv            one row per (run, update): run, update, env_steps, failed, SB3's keys
+    tb/run_007/            TensorBoard events of run 7 under SB3's tags (`train.tb_log`)
     status.json            progress, failed_runs, timings (rewritten after every chunk)
     state.npz              the whole stacked TrainState (params, Adam, env state, keys) + progress
     checkpoints/run_007/   params.npz + params.json (latest), best.npz + best.json (best chunk)
@@ -69,13 +70,21 @@ def metric_rows(metrics: Mapping[str, np.ndarray], first_update: int, failed_at:
 
 
 def append_metrics(path: pathlib.Path, rows: Sequence[dict]) -> None:
-    """Append rows to metrics.csv (header on first write), flushed to disk."""
+    """Append rows to metrics.csv (header on first write), flushed to disk.
+
+    An existing file keeps its header: a sweep resumed by a version that logs other metrics
+    goes on with the file's columns (a column the rows lack is written "nan", a column the file
+    lacks is left out), so every line keeps the header's layout."""
     rows = list(rows)
     if not rows:
         return
-    new = not path.exists()
+    fields = list(rows[0])
+    if path.exists() and path.stat().st_size:
+        with open(path, newline="") as f:
+            fields = next(csv.reader(f))
+    new = not path.exists() or not path.stat().st_size
     with open(path, "a", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer = csv.DictWriter(f, fieldnames=fields, restval="nan", extrasaction="ignore")
         if new:
             writer.writeheader()
         writer.writerows(rows)

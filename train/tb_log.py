@@ -6,8 +6,9 @@ Each run's scalars are written with SB3's tags (`rollout/ep_rew_mean`, `train/ap
 the metrics.csv column names, which are SB3's logger keys) at step = the run's env timesteps
 (`time/total_timesteps`, SB3's `num_timesteps`), so `tensorboard --logdir results/` overlays the
 farm's runs with SB3 runs of one's own. The keys SB3 keeps out of TensorBoard
-(`time/total_timesteps`, `train/n_updates`) are left out here too, and so are NaN values (an
-update before any episode ended, a failed run's updates): SB3 records no value there.
+(`time/total_timesteps`, `time/episodes`, `train/n_updates`) are left out here too, and so are
+NaN values (an update before any episode ended, a failed run's updates): SB3 records no value
+there.
 
 Every chunk adds one event file per run holding that chunk's updates; its name ends in
 `.updates_<first update>`. `--resume` deletes the files of chunks beyond `state.npz` (a chunk
@@ -25,7 +26,7 @@ import sys
 from collections.abc import Iterable, Mapping
 
 NOT_IN_TENSORBOARD = ("run", "update", "env_steps", "failed", "time/total_timesteps",
-                      "train/n_updates")
+                      "time/episodes", "train/n_updates")
 """metrics.csv columns that are no TensorBoard scalar (bookkeeping, or SB3's exclude="tensorboard")."""
 
 _SUFFIX = re.compile(r"\.updates_(\d+)$")
