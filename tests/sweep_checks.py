@@ -22,7 +22,7 @@ def read_scalars(run_dir: pathlib.Path) -> dict[str, list[tuple[int, float]]]:
 
     from bottlefarm.train import tb_log
 
-    tb_log.summary_writer_class()  # tensorboardX's import, without torch
+    tb_log.tensorboardx()  # tensorboardX's import, without torch
     from tensorboardX.proto.event_pb2 import Event
     from tensorboardX.record_writer import masked_crc32c
 

@@ -18,12 +18,14 @@ folder gets one from its metrics.csv.
 
 from __future__ import annotations
 
+import concurrent.futures as cf
 import csv
 import math
 import pathlib
 import re
 import sys
 from collections.abc import Iterable, Mapping
+from typing import Any
 
 NOT_IN_TENSORBOARD = ("run", "update", "env_steps", "failed", "time/total_timesteps",
                       "time/episodes", "train/n_updates")
@@ -32,8 +34,8 @@ NOT_IN_TENSORBOARD = ("run", "update", "env_steps", "failed", "time/total_timest
 _SUFFIX = re.compile(r"\.updates_(\d+)$")
 
 
-def summary_writer_class() -> type:
-    """`tensorboardX.SummaryWriter`, imported without torch where torch is not loaded yet.
+def tensorboardx() -> Any:
+    """The `tensorboardX` module, imported without torch where torch is not loaded yet.
 
     tensorboardX's writer imports torch whenever it is installed (SB3 installs it), only to
     accept torch tensors; the farm logs Python floats and never calls torch, so a training
@@ -49,8 +51,9 @@ def summary_writer_class() -> type:
         finally:
             del sys.modules["torch"]
     import tensorboardX
+    import tensorboardX.proto.summary_pb2
 
-    return tensorboardX.SummaryWriter
+    return tensorboardX
 
 
 def run_folder(tb_dir: pathlib.Path, run: int) -> pathlib.Path:
@@ -60,23 +63,32 @@ def run_folder(tb_dir: pathlib.Path, run: int) -> pathlib.Path:
 
 def write_rows(tb_dir: pathlib.Path, rows: Iterable[Mapping[str, object]]) -> None:
     """Write metrics.csv rows (dicts of column -> value, as `results.metric_rows` yields or
-    `csv.DictReader` reads) as scalars: one new event file per run, named after its first update."""
-    SummaryWriter = summary_writer_class()
+    `csv.DictReader` reads) as scalars: one new event file per run, named after its first update.
+
+    Through `tensorboardX.FileWriter` (what `SummaryWriter` writes with), one event per update
+    holding all its scalars: `SummaryWriter.add_scalar` makes one event per scalar, and a chunk
+    of a 100-run sweep has ten thousand of them. TensorBoard reads both alike."""
+    tbx = tensorboardx()
+    summary = tbx.proto.summary_pb2.Summary
     by_run: dict[int, list[Mapping[str, object]]] = {}
     for row in rows:
         by_run.setdefault(int(row["run"]), []).append(row)
-    for run, run_rows in sorted(by_run.items()):
-        first = min(int(r["update"]) for r in run_rows)
-        writer = SummaryWriter(str(run_folder(tb_dir, run)), filename_suffix=f".updates_{first:06d}")
+
+    def write(run_rows: list[Mapping[str, object]]) -> None:
+        run, first = int(run_rows[0]["run"]), min(int(r["update"]) for r in run_rows)
+        writer = tbx.FileWriter(str(run_folder(tb_dir, run)), filename_suffix=f".updates_{first:06d}")
         try:
             for row in sorted(run_rows, key=lambda r: int(r["update"])):
-                step = int(row["env_steps"])
-                for tag, raw in row.items():
-                    value = float(raw)
-                    if tag not in NOT_IN_TENSORBOARD and math.isfinite(value):
-                        writer.add_scalar(tag, value, global_step=step)
+                values = [summary.Value(tag=tag, simple_value=float(raw)) for tag, raw in row.items()
+                          if tag not in NOT_IN_TENSORBOARD and math.isfinite(float(raw))]
+                if values:
+                    writer.add_summary(summary(value=values), global_step=int(row["env_steps"]))
         finally:
             writer.close()
+
+    # A few threads at once, as each writer fsyncs its file when it opens and closes.
+    with cf.ThreadPoolExecutor(max_workers=max(1, min(8, len(by_run)))) as pool:
+        list(pool.map(write, by_run.values()))  # list(): re-raise a failed write
 
 
 def drop_after(tb_dir: pathlib.Path, max_update: int) -> None:
