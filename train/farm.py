@@ -30,12 +30,11 @@ results agree to float32 rounding (rtol 1e-4 in tests/test_farm_sharding.py: per
 batches of another size may vectorize float32 sums differently), counters, keys and failure
 flags exactly.
 
-Multi-host (no test runs more than one process): call `jax.distributed.initialize()` in every
-process before anything else touches JAX (`bottlefarm train` does when `JAX_COORDINATOR_ADDRESS`
-is set);
-`jax.devices()` is then the global device list, the same mesh spans all hosts, `init_state`
-builds identical inputs on every process, `to_host` gathers the runs with
-`multihost_utils.process_allgather`, and only process 0 writes results (`is_writer`).
+Several processes (`train.distributed`): `jax.devices()` is every process's devices, so the
+'runs' mesh spans them all and each process steps the runs on its own devices. Every process
+builds the same inputs and runs the init on its own CPU, `shard` keeps each process's slots,
+`to_host` gathers the runs from all processes (a collective: every process calls it), and only
+process 0 writes results (`is_writer`).
 """
 
 from __future__ import annotations
@@ -134,8 +133,9 @@ class Farm:
         inputs = jax.device_put(self.run_inputs(), host_device())
         if "init" not in self.compiled_init:
             self.compiled_init["init"] = self.init_fn.lower(*inputs).compile(HOST_COMPILER_OPTIONS)
-        state = self.compiled_init["init"](*inputs)
-        return self.shard(to_host(state)), self.shard(np.zeros((self.n_slots,), bool))
+        state = self.compiled_init["init"](*inputs)  # on this process's own CPU: not a global array
+        state = jax.tree_util.tree_map(np.asarray, jax.device_get(state))
+        return self.shard(state), self.shard(np.zeros((self.n_slots,), bool))
 
     def host_state(self, state: ppo.TrainState) -> ppo.TrainState:
         """The state on the host, as `state.npz` keeps it: if the env has
@@ -220,12 +220,12 @@ class Farm:
 
 
 def host_device() -> jax.Device:
-    """The first CPU device, or the default device where jax has no CPU backend
+    """This process's first CPU device, or its first device where jax has no CPU backend
     (`JAX_PLATFORMS=cuda`)."""
     try:
-        return jax.devices("cpu")[0]
+        return jax.local_devices(backend="cpu")[0]
     except RuntimeError:
-        return jax.devices()[0]
+        return jax.local_devices()[0]
 
 
 def make_sharding(devices: Sequence[jax.Device] | None = None) -> NamedSharding:
