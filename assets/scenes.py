@@ -7,8 +7,9 @@
   for the rubber grip). The thread is a slide and a hinge coupled by a joint equality,
   hinge = slide / p, i.e. z = p * theta (Eq. 1). The hinge axis points down, so the hinge
   angle equals the relative angle theta_left - theta_right of Eq. 5. Cap friction is the
-  hinge's frictionloss. Past the ISBT angle (pi) the env switches the equality off and the
-  cap is free to be lifted off.
+  hinge's frictionloss; an armature on the slide keeps the equality stiff against the grip's
+  pull (`_CAP_SLIDE_ARMATURE_KG`). Past the ISBT angle (pi) the env switches the equality off
+  and the cap is free to be lifted off.
 - `full_task` (CPU pipeline): bottle standing on a table in front of the robot, arms at home,
   robot meshes colliding.
 """
@@ -38,6 +39,13 @@ BOTTLE_RGBA = (0.55, 0.8, 0.95, 1.0)  # clear-blue PET body
 CAP_RGBA = (0.9, 0.15, 0.1, 1.0)  # contrasting red cap
 _BOTTLE_MASS_KG = 0.1
 _CAP_MASS_KG = 0.005
+# Armature of the cap's slide (kg). MuJoCo softens a constraint in proportion to its inverse
+# inertia along the constraint, and the thread's row reaches the 5 g slide through 1/p (4e3 rad/m
+# at 1.5 mm/turn): on the bare slide the grip's pull makes the thread soft, and MJX's few float32
+# solver iterations stop short of z = p * theta by several % at low pitch. With 0.1 kg the thread
+# holds within 1 % (tests/test_thread.py), and the screw's dynamics stay: about the hinge the
+# armature adds 0.1 kg * p^2 (5e-8 kg m^2 at 4.5 mm/turn) to the hinge's 1e-4 kg m^2.
+_CAP_SLIDE_ARMATURE_KG = 0.1
 
 
 def _quat_from_mat(mat: np.ndarray) -> np.ndarray:
@@ -86,7 +94,7 @@ def _add_bottle(parent: mujoco.MjsBody, pos, quat, collide: bool, free: bool) ->
     cap = bottle.add_body(name=C.CAP, pos=[0, 0, h + 0.005 + C.CAP_HEIGHT_M / 2])
     cap.add_joint(
         name=C.CAP_SLIDE_JOINT, type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[0, 0, 1],
-        range=[-0.002, 0.05], limited=mujoco.mjtLimited.mjLIMITED_TRUE,
+        range=[-0.002, 0.05], limited=mujoco.mjtLimited.mjLIMITED_TRUE, armature=_CAP_SLIDE_ARMATURE_KG,
     )
     cap.add_joint(
         name=C.CAP_HINGE_JOINT, type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 0, -1],
