@@ -5,26 +5,38 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import pathlib
 import sys
+
+from bottlefarm.errors import UserError, debug_enabled, format_error
 
 
 def _sweep_config(args: argparse.Namespace):
+    """The sweep of `train`/`bench`: --config and --set; `train --resume` without --config
+    starts from the folder's saved config.yaml (so --set may only repeat what it holds)."""
     from bottlefarm.train.sweep import load_sweep
 
     sets = list(args.set or [])
     if getattr(args, "out", None):
         sets.append(f"out={args.out}")
-    return load_sweep(args.config, sets)
+    config = args.config
+    if config is None and getattr(args, "resume", False):
+        from bottlefarm.train.resume_check import ResumeError
+
+        out = pathlib.Path(args.out) if args.out else load_sweep(None, sets).out_dir
+        config = out / "config.yaml"
+        if not config.is_file():
+            raise ResumeError(f"--resume without --config reads the sweep's saved config, but {config} "
+                              f"does not exist; pass --out <the sweep's folder> (or --config)")
+    return load_sweep(config, sets)
 
 
 def _train(args: argparse.Namespace) -> int:
-    from bottlefarm.train.sweep import SweepConfigError
+    cfg = _sweep_config(args)
+    if args.resume and args.trainer == "farm":
+        from bottlefarm.train.resume_check import check_resume_folder
 
-    try:
-        cfg = _sweep_config(args)
-    except SweepConfigError as e:
-        print(f"bottlefarm train: {e}", file=sys.stderr)
-        return 2
+        check_resume_folder(cfg.out_dir)  # before the env is built or anything compiles
     if os.environ.get("JAX_COORDINATOR_ADDRESS"):  # multi-host: see train/farm.py
         import jax
 
@@ -40,8 +52,9 @@ def _train(args: argparse.Namespace) -> int:
     try:
         status = run_sweep(cfg, resume=args.resume, show_progress=not args.no_progress)
     except ResumeError as e:
-        print(f"bottlefarm train: {e}", file=sys.stderr)
-        return 2
+        if isinstance(e, UserError):
+            raise
+        raise UserError(str(e)) from e
     print(json.dumps(status, indent=2))
     return 1 if len(status.get("failed_runs", [])) == cfg.n_runs else 0
 
@@ -51,9 +64,8 @@ def _plot(args: argparse.Namespace) -> int:
 
     try:
         paths = plots.fig10(args.sweeps, out=args.out)
-    except (FileNotFoundError, ValueError) as e:
-        print(f"bottlefarm plot: {e}", file=sys.stderr)
-        return 2
+    except (FileNotFoundError, ValueError) as e:  # plots names the folder or file
+        raise UserError(str(e)) from e
     print("wrote " + ", ".join(str(p) for p in paths))
     return 0
 
@@ -63,37 +75,33 @@ def _compare(args: argparse.Namespace) -> int:
 
     try:
         text, paths = plots.compare(args.sweeps, out=args.out, converge_tol=args.converge_tol)
-    except (FileNotFoundError, ValueError) as e:
-        print(f"bottlefarm compare: {e}", file=sys.stderr)
-        return 2
+    except (FileNotFoundError, ValueError) as e:  # plots names the folder or file
+        raise UserError(str(e)) from e
     print(text)
     print("wrote " + ", ".join(str(p) for p in paths))
     return 0
 
 
 def _deploy(args: argparse.Namespace) -> int:
-    from bottlefarm.deploy import convert, export
+    from bottlefarm.deploy import export
 
-    try:
-        if args.import_zip:
-            folder = export.import_zip(args.import_zip, args.out or "results/imported")
-            print(f"wrote farm checkpoint {folder}")
-            return 0
-        if not args.sweep:
-            print("bottlefarm deploy: give a results/<sweep> folder (or --import policy.zip)", file=sys.stderr)
-            return 2
-        suffix = ".onnx" if args.format == "onnx" else ".zip"
-        out = args.out or f"policy{suffix}"
-        if not out.endswith(suffix):
-            print(f"bottlefarm deploy: --format {args.format} writes a {suffix} file, but --out is "
-                  f"{out!r}; name it *{suffix}", file=sys.stderr)
-            return 2
-        info = export.deploy_run(args.sweep, out, run=None if args.best else args.run,
-                                 stem="best" if args.best_checkpoint else "params", fmt=args.format)
-    except (convert.CheckpointError, FileNotFoundError) as e:
-        print(f"bottlefarm deploy: {e}", file=sys.stderr)
-        return 2
+    if args.import_zip:
+        folder = export.import_zip(args.import_zip, args.out or "results/imported")
+        print(f"wrote farm checkpoint {folder}")
+        return 0
+    if not args.sweep:
+        raise UserError("give a results/<sweep> folder (or --import policy.zip)")
+    suffix = ".onnx" if args.format == "onnx" else ".zip"
+    out = args.out or f"policy{suffix}"
+    if not out.endswith(suffix):
+        raise UserError(f"--format {args.format} writes a {suffix} file, but --out is {out!r}; name it *{suffix}")
+    info = export.deploy_run(args.sweep, out, run=None if args.best else args.run,
+                             stem="best" if args.best_checkpoint else "params", fmt=args.format,
+                             allow_failed=args.allow_failed)
     d = info["verification_max_abs_diff"]
+    if info.get("failed"):
+        print(f"warning: run {info['run']} was marked failed by the farm at update {info.get('failed_at_update')}; "
+              f"deployed its last finite parameters as asked (--allow-failed)", file=sys.stderr)
     print(f"run {info['run']} of {info['sweep']} -> {info['out']} ({args.format}); max |JAX - torch| on "
           f"{d['n_observations']} observations: action {d['action']:.2e}, value {d['value']:.2e}, "
           f"log_std {d['log_std']:.2e}")
@@ -107,13 +115,9 @@ def _deploy(args: argparse.Namespace) -> int:
 def _pipeline(args: argparse.Namespace) -> int:
     from bottlefarm.pipeline import run
 
-    try:
-        cfg = run.PipelineConfig(runs=args.runs, seed=args.seed, out_dir=args.out, rrd=not args.no_rrd,
-                                 spawn=args.spawn)
-        t = run.run_pipeline(args.policy, cfg)
-    except (FileNotFoundError, ValueError) as e:
-        print(f"bottlefarm pipeline: {e}", file=sys.stderr)
-        return 2
+    cfg = run.PipelineConfig(runs=args.runs, seed=args.seed, out_dir=args.out, rrd=not args.no_rrd,
+                             spawn=args.spawn)
+    t = run.run_pipeline(args.policy, cfg)
     print(f"wrote {args.out}/table1.md, {args.out}/table1.json" + ("" if args.no_rrd else f", {args.out}/run_*.rrd"))
     return 0 if t["successes"] == t["runs"] else 1
 
@@ -132,31 +136,23 @@ def _gap(args: argparse.Namespace) -> int:
 
 def _quickstart(args: argparse.Namespace) -> int:
     from bottlefarm import quickstart
-    from bottlefarm.train.sweep import SweepConfigError
 
     try:
         quickstart.main(out=args.out, config=args.config, sets=args.set or [], pipeline_runs=args.pipeline_runs,
                         gap_runs=args.gap_runs, force=args.force, sweep=args.sweep)
-    except (FileExistsError, SweepConfigError, quickstart.MissingDependencyError,
-            quickstart.SweepFolderError) as e:
-        print(f"bottlefarm quickstart: {e}", file=sys.stderr)
-        return 2
+    except FileExistsError as e:  # the message says --force or --out
+        raise UserError(str(e)) from e
     return 0
 
 
 def _bench(args: argparse.Namespace) -> int:
     if args.what == "farm":
         from bottlefarm.bench import farm as bench_farm
-        from bottlefarm.train.sweep import SweepConfigError
 
-        try:
-            bench_farm.main(config=args.config, sets=args.set or [], runs=args.runs,
-                            timesteps=args.timesteps, sb3_steps=args.sb3_steps,
-                            sb3_procs=args.sb3_procs, out=args.out or "results/bench/farm.json",
-                            results_out=args.results_out, sb3=not args.no_sb3)
-        except SweepConfigError as e:
-            print(f"bottlefarm bench farm: {e}", file=sys.stderr)
-            return 2
+        bench_farm.main(config=args.config, sets=args.set or [], runs=args.runs,
+                        timesteps=args.timesteps, sb3_steps=args.sb3_steps,
+                        sb3_procs=args.sb3_procs, out=args.out or "results/bench/farm.json",
+                        results_out=args.results_out, sb3=not args.no_sb3)
         return 0
     if args.what == "env":
         from bottlefarm.bench import env as bench_env
@@ -167,9 +163,8 @@ def _bench(args: argparse.Namespace) -> int:
                 env_name=args.env, batch_sizes=args.batch_sizes, n_steps=args.steps,
                 out=args.out or "results/bench/env.json", overrides=overrides,
             )
-        except ValueError as e:
-            print(f"bottlefarm bench env: {e}", file=sys.stderr)
-            return 2
+        except ValueError as e:  # a task override the env refuses, named
+            raise UserError(str(e)) from e
         return 0
     raise SystemExit(f"unknown benchmark {args.what!r}")
 
@@ -185,7 +180,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="bottlefarm",
         description="Train and deploy a TIAGo++ bottle-opening skill (MJX + PPO farm + SB3 pipeline).",
+        epilog="A bad input ends in one line `bottlefarm <command>: error: ...` and exit status 2; "
+               "`bottlefarm --debug <command> ...` (or BOTTLEFARM_DEBUG=1) shows its traceback.",
     )
+    p.add_argument("--debug", action="store_true", help="show the traceback of a refused input")
     sub = p.add_subparsers(dest="command", required=True)
 
     d = sub.add_parser("deploy", help="farm run -> stable-baselines3 PPO zip (or ONNX), verified")
@@ -195,6 +193,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--best", action="store_true", help="the non-failed run with the best final reward (default)")
     d.add_argument("--best-checkpoint", action="store_true",
                    help="that run's best-reward checkpoint instead of its last one")
+    d.add_argument("--allow-failed", action="store_true",
+                   help="deploy a run the farm marked failed (its last finite parameters); the zip's "
+                        "metadata records the failure")
     d.add_argument("--format", choices=["sb3", "onnx"], default="sb3", help="output format")
     d.add_argument("--out", default=None, help="output path (default policy.zip / policy.onnx)")
     d.add_argument("--import", dest="import_zip", default=None, metavar="ZIP",
@@ -292,17 +293,36 @@ def enable_compile_cache() -> str | None:
     return folder
 
 
+def _command_name(argv: list[str]) -> str:
+    """'train', 'bench farm', ...: the words `bottlefarm` prefixes its error messages with."""
+    if argv[:1] == ["bench"] and argv[1:2] and not argv[1].startswith("-"):
+        return " ".join(argv[:2])
+    return argv[0] if argv and not argv[0].startswith("-") else ""
+
+
 def main(argv: list[str] | None = None) -> int:
+    """Run one subcommand; returns its exit status. A `UserError` (a bad input) prints
+    `bottlefarm <command>: error: <message>` and returns 2, unless `--debug` (first argument) or
+    `BOTTLEFARM_DEBUG=1` asks for its traceback; other exceptions propagate."""
     argv = sys.argv[1:] if argv is None else list(argv)
+    debug = debug_enabled()
+    if argv[:1] == ["--debug"]:
+        argv, debug = argv[1:], True
     from bottlefarm.mjx_env.xla import prepare_jax
 
     prepare_jax()  # MUJOCO_GL=egl where libEGL is found; XLA flags only if JAX is not imported yet
     if "jax" not in sys.modules:  # in-process callers (tests) keep their own JAX config
         enable_compile_cache()
-    if argv[:1] == ["gap"]:  # its own parsers (evaluation.gap / evaluation.robustness) take the rest
-        return _gap(argparse.Namespace(rest=argv[1:]))
-    args = build_parser().parse_args(argv)
-    return args.func(args)
+    try:
+        if argv[:1] == ["gap"]:  # its own parsers (evaluation.gap / evaluation.robustness) take the rest
+            return _gap(argparse.Namespace(rest=argv[1:]))
+        args = build_parser().parse_args(argv)
+        return args.func(args)
+    except UserError as e:
+        if debug:
+            raise
+        print(format_error(_command_name(argv), e), file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

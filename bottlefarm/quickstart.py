@@ -15,8 +15,8 @@ import pathlib
 import shutil
 import time
 
+from bottlefarm.errors import UserError
 from bottlefarm.mjx_env.xla import prepare_jax
-
 
 # What the steps after training import, found before any compile (so a missing one fails
 # at once) but not imported: OMPL 1.7.0's wheel segfaults at interpreter exit after any
@@ -26,11 +26,11 @@ STEP_MODULES = {"stable_baselines3": "deploy", "torch": "deploy", "pinocchio": "
                 "rerun": "pipeline (rerun-sdk)", "matplotlib": "figures"}
 
 
-class MissingDependencyError(RuntimeError):
+class MissingDependencyError(UserError, RuntimeError):
     """A package a quickstart step needs is not installed."""
 
 
-class SweepFolderError(ValueError):
+class SweepFolderError(UserError, ValueError):
     """`--sweep` names no finished sweep, or comes with options that only training takes."""
 
 
@@ -40,12 +40,18 @@ def check_sweep_folder(folder: pathlib.Path) -> dict:
     if not status_path.is_file() or not (folder / "config.yaml").is_file():
         raise SweepFolderError(f"--sweep {folder}: no status.json and config.yaml there, so no "
                                f"sweep (`bottlefarm train --out {folder}` writes one)")
-    status = json.loads(status_path.read_text())
+    try:
+        status = json.loads(status_path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise SweepFolderError(f"--sweep {folder}: {status_path} is not JSON ({e}); resume the sweep "
+                               f"(`bottlefarm train --out {folder} --resume`) to rewrite it") from None
+    if not isinstance(status, dict):
+        raise SweepFolderError(f"--sweep {folder}: {status_path} holds no status object; resume the sweep "
+                               f"(`bottlefarm train --out {folder} --resume`) to rewrite it")
     if not status.get("done"):
         raise SweepFolderError(
             f"--sweep {folder}: the sweep is not finished ({status.get('updates_done')} of "
-            f"{status.get('n_updates')} updates); `bottlefarm train --config "
-            f"{folder / 'config.yaml'} --out {folder} --resume` finishes it")
+            f"{status.get('n_updates')} updates); `bottlefarm train --out {folder} --resume` finishes it")
     return status
 
 
@@ -76,17 +82,23 @@ def main(out: str = "results/quickstart", config: str | None = None, sets: list[
             raise SweepFolderError("--sweep takes a trained sweep: --config and --set only "
                                    "apply to the training it skips")
         trained = check_sweep_folder(pathlib.Path(sweep))
+    from bottlefarm.train.sweep import load_sweep
+
     root = pathlib.Path(out)
+    gpu = _gpu_present()
+    if sweep is None:
+        config = config or ("configs/paper.yaml" if gpu else "configs/quick.yaml")
+        folder = root / "sweep"
+        cfg = load_sweep(config, [*(sets or []), f"out={folder}"])  # a bad config fails before any file changes
+    else:
+        config = str(pathlib.Path(sweep) / "config.yaml")
+        folder = pathlib.Path(sweep)
+        cfg = load_sweep(config)
     if root.exists() and any(root.iterdir()):
         if not force:
             raise FileExistsError(f"{root} already holds results; pass --force to replace them or --out another folder")
         shutil.rmtree(root)
     root.mkdir(parents=True, exist_ok=True)
-    gpu = _gpu_present()
-    if sweep is None:
-        config = config or ("configs/paper.yaml" if gpu else "configs/quick.yaml")
-    else:
-        config = str(pathlib.Path(sweep) / "config.yaml")
     pipeline_runs = pipeline_runs or (10 if gpu else 2)
     gap_runs = gap_runs or (10 if gpu else 3)
     t0 = time.perf_counter()
@@ -100,16 +112,12 @@ def main(out: str = "results/quickstart", config: str | None = None, sets: list[
         return result
 
     from bottlefarm.train.loop import run_sweep
-    from bottlefarm.train.sweep import load_sweep
 
     if sweep is None:
-        folder = root / "sweep"
-        cfg = load_sweep(config, [*(sets or []), f"out={folder}"])
         status = step(f"train {cfg.n_runs} runs x {cfg.total_timesteps} steps ({config})",
                       lambda: run_sweep(cfg))
     else:
-        folder = pathlib.Path(sweep)
-        cfg, status = load_sweep(config), trained
+        status = trained
         print(f"\n== trained before: {cfg.n_runs} runs x {cfg.total_timesteps} steps ({folder}) ==")
 
     from bottlefarm.train import plots

@@ -18,13 +18,25 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from bottlefarm.errors import UserError
 from bottlefarm.mjx_env import task
 
 METADATA_MEMBER = "bottlefarm_metadata.json"
 
 
-class CheckpointError(ValueError):
-    """A checkpoint that is missing, corrupt or does not match its network config."""
+class CheckpointError(UserError, ValueError):
+    """A checkpoint or policy zip that is missing, corrupt, does not match its network config, or
+    does not fit the task's spaces (task.OBS_SIZE observations, task.ACTION_SIZE actions)."""
+
+
+def check_task_sizes(obs_size: int, action_size: int, source: str) -> None:
+    """Refuse a policy whose observation or action size is not the task's (the Eq. 3 observation
+    of task.OBS_SIZE floats, task.ACTION_SIZE gripper turns): no env here could run it."""
+    if (obs_size, action_size) != (task.OBS_SIZE, task.ACTION_SIZE):
+        raise CheckpointError(
+            f"{source}: a policy of {obs_size} observations and {action_size} actions; the unscrew task "
+            f"needs {task.OBS_SIZE} observations (both grasp frames, Eq. 3) and {task.ACTION_SIZE} actions "
+            f"(the two gripper turns): train one with `bottlefarm train` and `bottlefarm deploy` it")
 
 
 class _SpacesOnlyEnv(gym.Env):
@@ -99,6 +111,12 @@ def load_farm_checkpoint(folder: pathlib.Path, stem: str = "params") -> tuple[di
         raise CheckpointError(f"checkpoint {npz} or {meta_path} is corrupt: {exc}") from exc
     if "network" not in meta:
         raise CheckpointError(f"{meta_path} has no 'network' section (not a farm checkpoint)")
+    try:
+        check_task_sizes(int(meta["network"]["obs_size"]), int(meta["network"]["action_size"]), str(meta_path))
+    except (KeyError, TypeError, ValueError) as exc:
+        if isinstance(exc, CheckpointError):
+            raise
+        raise CheckpointError(f"{meta_path}: its 'network' section has no integer obs_size and action_size") from None
     params: dict[str, Any] = {}
     for path, value in flat.items():
         node = params
@@ -155,18 +173,37 @@ def sb3_state_dict(model) -> dict[str, np.ndarray]:
     return {k: v.detach().cpu().numpy() for k, v in model.policy.state_dict().items()}
 
 
-def load_sb3_zip(path: str | pathlib.Path):
-    """(SB3 PPO model, network config, state dict, bottlefarm metadata) of a zip, checked to be
-    convertible to the farm's networks; a missing or unloadable file is a `CheckpointError`."""
+def load_sb3_policy(path: str | pathlib.Path, hint: str = ""):
+    """The SB3 PPO model of a zip whose spaces are the task's (Box observations of task.OBS_SIZE,
+    Box actions of task.ACTION_SIZE); a missing, unloadable (e.g. truncated) or other-task zip is
+    a `CheckpointError`. `hint` ends the not-found message (how to make one)."""
     from stable_baselines3 import PPO
 
     path = pathlib.Path(path)
     if not path.is_file():
-        raise CheckpointError(f"SB3 zip {path} not found")
+        what = "is a folder, not a zip" if path.is_dir() else "not found"
+        raise CheckpointError(f"SB3 zip {path} {what}{hint}")
     try:
         model = PPO.load(path, device="cpu")
-    except Exception as exc:
-        raise CheckpointError(f"{path} is not a loadable SB3 PPO zip: {exc}") from exc
+    except Exception as exc:  # SB3 raises what its zip, pickle and torch readers raise
+        why = f"{type(exc).__name__}: {exc}".rstrip(": ")
+        raise CheckpointError(f"{path} is not a loadable SB3 PPO zip ({why}); make one with "
+                              f"`bottlefarm deploy results/<sweep> --out {path}`") from None
+    obs, act = model.observation_space, model.action_space
+    if not isinstance(obs, gym.spaces.Box) or not isinstance(act, gym.spaces.Box) or len(obs.shape) != 1 \
+            or len(act.shape) != 1:
+        raise CheckpointError(f"{path}: observation space {obs} and action space {act}; the task needs "
+                              f"flat Box spaces ({task.OBS_SIZE} and {task.ACTION_SIZE} floats)")
+    check_task_sizes(int(obs.shape[0]), int(act.shape[0]), str(path))
+    return model
+
+
+def load_sb3_zip(path: str | pathlib.Path):
+    """(SB3 PPO model, network config, state dict, bottlefarm metadata) of a zip, checked to be
+    convertible to the farm's networks; a missing or unloadable file, or one whose spaces are not
+    the task's, is a `CheckpointError`."""
+    path = pathlib.Path(path)
+    model = load_sb3_policy(path)
     net = net_config_from_sb3(model)
     sd = sb3_state_dict(model)
     check_state_dict(sd, net, str(path))

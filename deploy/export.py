@@ -86,12 +86,40 @@ def _sweep_config(sweep_dir: pathlib.Path) -> dict[str, Any] | None:
     return yaml.safe_load(path.read_text())
 
 
+def _failure(sweep_dir: pathlib.Path, run: int, meta: dict[str, Any]) -> dict[str, Any]:
+    """What the farm knows of a failed run: the update where its loss went non-finite (status.json)
+    and the env steps its frozen parameters were trained for (the updates before it)."""
+    failed_at = None
+    try:
+        failed_at = json.loads((sweep_dir / "status.json").read_text())["failed_at_update"][str(run)]
+    except (OSError, KeyError, TypeError, json.JSONDecodeError):
+        pass
+    out: dict[str, Any] = {"failed": True, "failed_at_update": failed_at}
+    n_updates, steps = meta.get("n_updates"), meta.get("env_steps")
+    if isinstance(failed_at, int) and n_updates and steps is not None:
+        out["env_steps"] = (failed_at - 1) * (steps // n_updates)
+    return out
+
+
 def deploy_run(sweep_dir: str | pathlib.Path, out: str | pathlib.Path, run: int | None = None,
-               stem: str = "params", fmt: str = "sb3", n_verify: int = N_VERIFY) -> dict[str, Any]:
-    """Convert one run of a sweep; verification runs before anything is written."""
+               stem: str = "params", fmt: str = "sb3", n_verify: int = N_VERIFY,
+               allow_failed: bool = False) -> dict[str, Any]:
+    """Convert one run of a sweep; verification runs before anything is written.
+
+    A run the farm marked failed (a non-finite loss: its parameters froze at their last finite
+    values) is refused unless `allow_failed`; then the metadata says so (`failed`,
+    `failed_at_update`, and `env_steps` of the updates before the failure)."""
     sweep_dir = pathlib.Path(sweep_dir)
     run, folder = select_run(sweep_dir, run)
     state_dict, meta, npz = convert.load_farm_checkpoint(folder, stem)
+    failure = _failure(sweep_dir, run, meta) if meta.get("failed") else {"failed": False}
+    if failure["failed"] and not allow_failed:
+        at = failure["failed_at_update"]
+        raise convert.CheckpointError(
+            f"run {run} of {sweep_dir} was marked failed by the farm"
+            + (f" (non-finite loss at update {at})" if at is not None else "")
+            + "; deploy a healthy run (--best picks the best one), or pass --allow-failed to deploy its "
+              "last finite parameters anyway")
     model = convert.build_sb3(state_dict, meta["network"], meta.get("hparams"))
     diffs = verify_sb3(model, state_dict, meta, n=n_verify)
     metadata = {
@@ -99,7 +127,7 @@ def deploy_run(sweep_dir: str | pathlib.Path, out: str | pathlib.Path, run: int 
         "checkpoint_sha256": convert.file_sha256(npz), "env": meta["env"],
         "env_overrides": meta.get("env_overrides", {}), "dr_ranges": meta.get("dr_ranges"),
         "env_steps": meta.get("env_steps"), "hparams": meta.get("hparams"), "network": meta["network"],
-        "sweep_config": _sweep_config(sweep_dir),
+        **failure, "sweep_config": _sweep_config(sweep_dir),
         "verification_max_abs_diff": diffs, "created": dt.datetime.now(dt.timezone.utc).isoformat(),
     }
     out = pathlib.Path(out)

@@ -38,6 +38,7 @@ from typing import Any
 
 import numpy as np
 
+from bottlefarm.errors import UserError, describe_yaml_error
 from bottlefarm.evaluation import policies
 from bottlefarm.evaluation.realism import RealismConfig, RealWorld
 
@@ -276,9 +277,20 @@ def run_gap(policy: str | pathlib.Path | policies.LoadedPolicy, runs: int = DEFA
 
 
 def _parse_sets(items: Sequence[str], what: str) -> dict[str, Any]:
+    """`--<what> KEY=VALUE` items -> {key: YAML value}; a malformed item is a `UserError` naming it."""
+    import yaml
+
     from bottlefarm.train.keyvalue import parse_sets
 
-    return parse_sets(items, what)
+    out = {}
+    for item in items or ():
+        try:
+            out.update(parse_sets([item], what))
+        except ValueError as e:  # names the option and the item
+            raise UserError(str(e)) from None
+        except yaml.YAMLError as e:
+            raise UserError(f"--{what} {item}: {describe_yaml_error(e, item)}") from None
+    return out
 
 
 def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.ArgumentParser:
@@ -300,22 +312,22 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """`bottlefarm gap ...`; a bad option raises a `UserError` (`bottlefarm.cli` reports it, exit 2)."""
     args = build_parser().parse_args(argv)
-    try:
-        base = RealismConfig.off() if args.no_realism else RealismConfig()
-        realism = RealismConfig.from_dict(_parse_sets(args.realism, "realism"), base)
-        sim_overrides = _parse_sets(args.sim_set, "sim-set") if args.sim_set else None
-    except ValueError as e:
-        print(f"bottlefarm gap: {e}", file=sys.stderr)
-        return 2
-    from bottlefarm.deploy.convert import CheckpointError
+    if args.runs < 1:
+        raise UserError(f"--runs {args.runs}: need at least 1 run on each side")
+    base = RealismConfig.off() if args.no_realism else RealismConfig()
+    realism = RealismConfig.from_dict(_parse_sets(args.realism, "realism"), base)
+    sim_overrides = _parse_sets(args.sim_set, "sim-set") if args.sim_set else None
+    if sim_overrides:
+        from bottlefarm.mjx_env import task
 
-    try:
-        res = run_gap(args.policy, args.runs, args.out, realism, seed=args.seed, sim_env=args.sim_env,
-                      sim_overrides=sim_overrides, real_time_limit_s=args.real_time_limit_s)
-    except CheckpointError as e:
-        print(f"bottlefarm gap: {e}", file=sys.stderr)
-        return 2
+        try:  # before the policy loads or the sim compiles
+            task.make_task_config(**sim_overrides)
+        except (TypeError, ValueError) as e:
+            raise UserError(f"--sim-set: {e}") from None
+    res = run_gap(args.policy, args.runs, args.out, realism, seed=args.seed, sim_env=args.sim_env,
+                  sim_overrides=sim_overrides, real_time_limit_s=args.real_time_limit_s)
     keys = ("rmse_rad", "steps_to_goal_diff", "final_angle_gap_rad")
     print(json.dumps({**{k: res[k] for k in keys},
                       **{f"{s}_{k}": res[s][k] for s in ("sim", "real")
@@ -325,4 +337,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    from bottlefarm import cli
+
+    raise SystemExit(cli.main(["gap", *sys.argv[1:]]))

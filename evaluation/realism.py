@@ -34,8 +34,33 @@ import numpy as np
 
 from bottlefarm.assets import constants as C
 from bottlefarm.assets import ids as I
+from bottlefarm.errors import UserError
 
 MM_PER_TURN_TO_M_PER_RAD = 1e-3 / (2.0 * math.pi)
+
+
+class RealismConfigError(UserError, ValueError):
+    """A realism setting of the wrong shape, type or range; the message names it and the form it takes."""
+
+
+def _plain(value: Any) -> Any:
+    """Tuples as lists, as the value was typed on the command line."""
+    return [_plain(v) for v in value] if isinstance(value, (list, tuple)) else value
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _pair(key: str, value: Any, example: str, whole: Any = None) -> tuple[float, float]:
+    """`value` (an element of `whole`, if given) as a (low, high) pair of finite floats, else a
+    RealismConfigError showing `example`."""
+    if not isinstance(value, (list, tuple)) or len(value) != 2 or not all(_is_number(v) for v in value):
+        shown = list(value) if isinstance(value, tuple) else value
+        where = "" if whole is None else f" (item {shown!r})"
+        raise RealismConfigError(f"realism {key}={_plain(value if whole is None else whole)!r}{where}: "
+                                 f"expected {example}")
+    return float(value[0]), float(value[1])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -61,48 +86,56 @@ class RealismConfig:
     """Held-out cap hinge friction torque, drawn uniformly; None keeps the nominal 0.3 N*m."""
 
     def __post_init__(self):
+        numbers = ("joint_offset_std_rad", "servo_gain_scale", "ft_noise_std_n", "ft_bias_max_n", "obs_noise_std")
         checks = {
-            "latency_steps": isinstance(self.latency_steps, int) and self.latency_steps >= 0,
-            "joint_offset_std_rad": self.joint_offset_std_rad >= 0,
-            "servo_gain_scale": 0 < self.servo_gain_scale <= 10,
-            "ft_noise_std_n": self.ft_noise_std_n >= 0,
-            "ft_bias_max_n": self.ft_bias_max_n >= 0,
-            "obs_noise_std": self.obs_noise_std >= 0,
+            "latency_steps": isinstance(self.latency_steps, int) and not isinstance(self.latency_steps, bool)
+            and self.latency_steps >= 0,
+            **{key: _is_number(getattr(self, key)) for key in numbers},
         }
+        checks["joint_offset_std_rad"] &= checks["joint_offset_std_rad"] and self.joint_offset_std_rad >= 0
+        checks["servo_gain_scale"] &= checks["servo_gain_scale"] and 0 < self.servo_gain_scale <= 10
+        for key in ("ft_noise_std_n", "ft_bias_max_n", "obs_noise_std"):
+            checks[key] &= checks[key] and getattr(self, key) >= 0
         for key, ok in checks.items():
             if not ok:
-                raise ValueError(f"realism {key}={getattr(self, key)!r} is out of range "
-                                 "(latency_steps: int >= 0; servo_gain_scale in (0, 10]; the rest >= 0)")
+                raise RealismConfigError(f"realism {key}={getattr(self, key)!r} is out of range "
+                                         "(latency_steps: int >= 0; servo_gain_scale in (0, 10]; the rest "
+                                         "finite numbers >= 0)")
         if self.pitch_ranges_mm_per_turn is not None:
-            if not self.pitch_ranges_mm_per_turn:
-                raise ValueError("realism pitch_ranges_mm_per_turn=(): give intervals or None")
-            for lo, hi in self.pitch_ranges_mm_per_turn:
+            pitch = self.pitch_ranges_mm_per_turn
+            example = "a list of [low, high] intervals in mm/turn, e.g. [[1.8, 2.0], [3.5, 4.0]]"
+            if not isinstance(pitch, (list, tuple)) or not pitch:
+                raise RealismConfigError(f"realism pitch_ranges_mm_per_turn={pitch!r}: expected {example}")
+            for interval in pitch:
+                lo, hi = _pair("pitch_ranges_mm_per_turn", interval, example, whole=pitch)
                 if not 0 < lo <= hi:
-                    raise ValueError(f"realism pitch_ranges_mm_per_turn interval {(lo, hi)}: need 0 < low <= high")
+                    raise RealismConfigError(f"realism pitch_ranges_mm_per_turn interval {(lo, hi)}: "
+                                             f"need 0 < low <= high")
         if self.friction_range_nm is not None:
-            lo, hi = self.friction_range_nm
+            lo, hi = _pair("friction_range_nm", self.friction_range_nm, "a [low, high] pair in N*m, e.g. [0.6, 0.8]")
             if not 0 <= lo <= hi:
-                raise ValueError(f"realism friction_range_nm={(lo, hi)}: need 0 <= low <= high")
+                raise RealismConfigError(f"realism friction_range_nm={(lo, hi)}: need 0 <= low <= high")
 
     @classmethod
-    def off(cls) -> "RealismConfig":
+    def off(cls) -> RealismConfig:
         """No imperfection: the plain CPU unscrew loop at the nominal pitch and friction."""
         return cls(latency_steps=0, joint_offset_std_rad=0.0, servo_gain_scale=1.0, ft_noise_std_n=0.0,
                    ft_bias_max_n=0.0, obs_noise_std=0.0, pitch_ranges_mm_per_turn=None, friction_range_nm=None)
 
     @classmethod
-    def from_dict(cls, values: dict[str, Any], base: "RealismConfig | None" = None) -> "RealismConfig":
+    def from_dict(cls, values: dict[str, Any], base: RealismConfig | None = None) -> RealismConfig:
         """`base` (default: the defaults) with `values` replaced; unknown keys fail naming the allowed ones."""
         allowed = {f.name for f in dataclasses.fields(cls)}
         unknown = set(values) - allowed
         if unknown:
-            raise ValueError(f"unknown realism option(s) {sorted(unknown)}; allowed: {sorted(allowed)}")
+            raise RealismConfigError(f"unknown realism option(s) {sorted(unknown)}; allowed: {sorted(allowed)}")
         v = dict(values)
-        if v.get("pitch_ranges_mm_per_turn") is not None:
-            v["pitch_ranges_mm_per_turn"] = tuple(tuple(float(x) for x in r) for r in v["pitch_ranges_mm_per_turn"])
-        if v.get("friction_range_nm") is not None:
-            v["friction_range_nm"] = tuple(float(x) for x in v["friction_range_nm"])
-        if "latency_steps" in v:
+        pitch = v.get("pitch_ranges_mm_per_turn")
+        if isinstance(pitch, (list, tuple)):  # the shapes and numbers are checked by __post_init__
+            v["pitch_ranges_mm_per_turn"] = tuple(tuple(r) if isinstance(r, (list, tuple)) else r for r in pitch)
+        if isinstance(v.get("friction_range_nm"), list):
+            v["friction_range_nm"] = tuple(v["friction_range_nm"])
+        if isinstance(v.get("latency_steps"), float) and v["latency_steps"].is_integer():
             v["latency_steps"] = int(v["latency_steps"])
         return dataclasses.replace(base or cls(), **v)
 

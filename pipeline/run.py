@@ -11,11 +11,13 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import pathlib
 import time
 from typing import Any
 
 from bottlefarm.assets.gl import default_mujoco_gl
+from bottlefarm.errors import UserError
 
 default_mujoco_gl()  # before mujoco's import, which reads MUJOCO_GL
 
@@ -33,16 +35,25 @@ PAPER_TABLE1_S = {"obtain_positions": (1.4, 0.2), "pick_bottle": (20.6, 0.8), "g
                   "unscrew": (16.3, 1.4), "total": (60.4, 2.9)}
 
 
+# The table top the bottle may stand on (x from the front edge, y across), in the robot's base frame.
+TABLE_X_RANGE_M = (C.TABLE_X_M - C.TABLE_SIZE_M[0] / 2, C.TABLE_X_M + C.TABLE_SIZE_M[0] / 2)
+TABLE_Y_RANGE_M = (-C.TABLE_SIZE_M[1] / 2, C.TABLE_SIZE_M[1] / 2)
+
+
+class PipelineConfigError(UserError, ValueError):
+    """A pipeline setting out of range; the message names it (and its command-line option)."""
+
+
 @dataclasses.dataclass(frozen=True)
 class PipelineConfig:
     runs: int = 10
-    """Full-task executions."""
+    """Full-task executions (`--runs`), at least 1."""
     seed: int = 0
-    """Seed of the bottle placements."""
+    """Seed of the bottle placements (`--seed`), an integer >= 0 (NumPy's `default_rng`)."""
     x_range_m: tuple[float, float] = (0.62, 0.70)
-    """Bottle placement on the table, x (the table's front edge is at 0.55 m)."""
+    """Bottle placement on the table, x (the table top spans TABLE_X_RANGE_M, front edge 0.55 m)."""
     y_range_m: tuple[float, float] = (0.0, 0.15)
-    """Bottle placement, y (left of centre: the left arm picks)."""
+    """Bottle placement, y (left of centre: the left arm picks); within TABLE_Y_RANGE_M."""
     out_dir: str = "results/pipeline"
     """Table 1 and the .rrd files go here."""
     rrd: bool = True
@@ -51,23 +62,31 @@ class PipelineConfig:
     """Also open a rerun viewer."""
 
     def __post_init__(self):
-        if self.runs < 1:
-            raise ValueError(f"pipeline runs={self.runs}: need at least 1")
-        for key in ("x_range_m", "y_range_m"):
-            lo, hi = getattr(self, key)
+        for key, flag, low in (("runs", "--runs", 1), ("seed", "--seed", 0)):
+            value = getattr(self, key)
+            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                raise PipelineConfigError(f"pipeline {key}={value!r} ({flag}): need an integer >= {low}")
+        for key, table in (("x_range_m", TABLE_X_RANGE_M), ("y_range_m", TABLE_Y_RANGE_M)):
+            pair = getattr(self, key)
+            ok = isinstance(pair, (tuple, list)) and len(pair) == 2 and all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in pair)
+            if not ok:
+                raise PipelineConfigError(f"pipeline {key}={pair!r}: need a (low, high) pair of finite metres")
+            lo, hi = pair
             if lo > hi:
-                raise ValueError(f"pipeline {key}={(lo, hi)}: low > high")
+                raise PipelineConfigError(f"pipeline {key}={(lo, hi)}: low > high")
+            if lo < table[0] or hi > table[1]:
+                raise PipelineConfigError(f"pipeline {key}={(lo, hi)}: the bottle must stand on the table "
+                                          f"top, {key[0]} in [{table[0]:.2f}, {table[1]:.2f}] m")
 
 
 def load_policy(path: str | pathlib.Path):
-    """An SB3 PPO zip (as `bottlefarm deploy` writes)."""
-    from stable_baselines3 import PPO
+    """An SB3 PPO zip (as `bottlefarm deploy` writes) whose spaces are the task's (24 observation
+    floats, 2 actions); anything else is a `deploy.convert.CheckpointError`, raised before any
+    pipeline stage runs."""
+    from bottlefarm.deploy import convert
 
-    path = pathlib.Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"policy zip {path} not found: make one with "
-                                f"`bottlefarm deploy results/<sweep> --out {path}`")
-    return PPO.load(path, device="cpu")
+    return convert.load_sb3_policy(path, hint=f": make one with `bottlefarm deploy results/<sweep> --out {path}`")
 
 
 def _settled_scene(bottle_xy) -> tuple[mujoco.MjModel, mujoco.MjData]:

@@ -71,13 +71,7 @@ def test_prepare_jax_picks_egl_only_where_libegl_is_found(monkeypatch):
     assert os.environ["MUJOCO_GL"] == "glfw"
 
 
-def test_plot_and_deploy_refuse_bad_paths_with_a_message(tmp_path, capsys):
-    assert cli.main(["plot", "fig10", str(tmp_path / "none")]) == 2
-    assert "metrics.csv not found" in capsys.readouterr().err
-    assert cli.main(["compare", str(tmp_path / "none")]) == 2
-    assert "not found" in capsys.readouterr().err
-    assert cli.main(["deploy", str(tmp_path), "--format", "onnx", "--out", "x.zip"]) == 2
-    assert "writes a .onnx file" in capsys.readouterr().err
+# Refused paths of plot, compare and deploy are rows of tests/test_refusals.py's table.
 
 
 def test_quickstart_names_a_missing_package_before_training(tmp_path, capsys, monkeypatch):

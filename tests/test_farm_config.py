@@ -72,39 +72,16 @@ def test_exponent_floats_without_a_dot_read_as_floats(tmp_path):
     assert sweep.load_sweep(path, ["name=1e3x"]).name == "1e3x"  # not a number: stays a string
 
 
-@pytest.mark.parametrize("sets, match", [
-    (["n_run=3"], r"unknown sweep config key.*n_run.*allowed keys.*n_runs"),
-    (["ppo.lr=0.1"], r"'ppo'.*unknown PPOConfig key.*lr.*learning_rate"),
-    (["n_runs=four"], r"'n_runs': expected int, got str"),
-    (["total_timesteps=1e5"], r"'total_timesteps': expected int, got float"),
-    (["n_runs=0"], r"'n_runs': must be >= 1"),
-    (["ppo.batch_size=100"], r"'ppo'.*batch_size.*must divide"),
-    (["ppo.gamma=1.5"], r"'ppo'.*gamma must be in \[0, 1\]"),
-    (["env=bottle"], r"'env': got 'bottle'; allowed: \['unscrew', 'unscrew_thread'\]"),
-    (["env=unscrew_thread"], r"'env_overrides.mode'.*kinematic"),
-    (["env_overrides.pitch=0.1"], r"'env_overrides'.*unknown task option.*pitch_range_m_per_rad"),
-    (["env_overrides.friction_range_nm=[0.5, 0.1]"], r"friction_range_nm.*low <= high"),
-    (["learning_rates=[1.0e-3]"], r"'learning_rates': needs one value per run \(n_runs=8\)"),
-    (["ent_coefs=[0, 0, 0, 0, 0, 0, 0, -1]"], r"'ent_coefs': values must be >= 0"),
-    (["pitch_ranges_m_per_rad=[[3.0e-4, 4.0e-4]]"],
-     r"'pitch_ranges_m_per_rad': needs one \[low, high\] range per run \(n_runs=8\), got 1"),
-    (["n_runs=2", "friction_ranges_nm=[[0.1, 0.2], [0.5, 0.4]]"],
-     r"'friction_ranges_nm': run 1: low 0.5 > high 0.4"),
-    (["n_runs=1", "pitch_ranges_m_per_rad=[[0.0, 3.0e-4]]"],
-     r"'pitch_ranges_m_per_rad': run 0: low must be > 0"),
-    (["n_runs=1", "friction_ranges_nm=[[-0.1, 0.2]]"],
-     r"'friction_ranges_nm': run 0: low must be >= 0"),
-    (["n_runs=1", "friction_ranges_nm=[0.1, 0.2]"],
-     r"'friction_ranges_nm': run 0: expected a \[low, high\] pair, got 0.1"),
-    (["n_runs=1", "pitch_ranges_m_per_rad=[[3e-4, four]]"],
-     r"'pitch_ranges_m_per_rad': run 0: expected finite numbers, got \[0.0003, 'four'\]"),
-    (["friction_ranges_nm=0.3"], r"'friction_ranges_nm': expected tuple or NoneType, got float"),
-    (["name=a/b"], r"'name'"),
-    (["chunk_updates"], r"--set expects key=value"),
-])
-def test_bad_config_names_the_key(sets, match):
-    with pytest.raises(SweepConfigError, match=match):
-        sweep.load_sweep(ROOT / "configs/quick.yaml", sets)
+# The config errors by key (unknown keys, types, ranges, per-run lists, YAML syntax, missing files)
+# are rows of tests/test_refusals.py's table, run through `bottlefarm train` there.
+
+
+def test_config_errors_are_user_errors_and_value_errors():
+    from bottlefarm.errors import UserError
+
+    with pytest.raises(SweepConfigError, match="'n_runs': must be >= 1") as e:
+        sweep.load_sweep(ROOT / "configs/quick.yaml", ["n_runs=0"])
+    assert isinstance(e.value, UserError) and isinstance(e.value, ValueError)
 
 
 def test_cli_rejects_bad_config_before_any_env_or_compile():

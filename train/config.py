@@ -7,6 +7,7 @@ spread over 16 envs x 128 steps = SB3's 2048 samples per update.
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Mapping
 from typing import Any
 
@@ -59,6 +60,8 @@ class PPOConfig:
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
             _check_type(f.name, getattr(self, f.name), f.type)
+            if f.type == "float" and not math.isfinite(getattr(self, f.name)):
+                raise ValueError(f"PPOConfig.{f.name} must be a finite number, got {getattr(self, f.name)!r}")
         positive = ("n_envs", "n_steps", "n_epochs", "batch_size", "learning_rate", "clip_range",
                     "max_grad_norm", "adam_eps", "stats_window")
         for name in positive:

@@ -25,14 +25,15 @@ from typing import Any
 
 import yaml
 
+from bottlefarm.errors import UserError, describe_yaml_error
+from bottlefarm.mjx_env.task import ENV_NAMES  # the env names, without importing JAX
 from bottlefarm.train.config import PPOConfig
 from bottlefarm.train.keyvalue import load_yaml
 
-ENV_NAMES = ("unscrew", "unscrew_thread")  # mjx_env.ENV_NAMES, without importing the env
 
-
-class SweepConfigError(ValueError):
-    """A sweep config that cannot run; the message names the key and the allowed values."""
+class SweepConfigError(UserError, ValueError):
+    """A sweep config that cannot run (a missing or unreadable file, YAML that does not parse, a
+    wrong key or value); the message names the file or key and what is allowed."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -50,7 +51,8 @@ class SweepConfig:
     seed: int = 0
     """Base seed; run i starts from `jax.random.fold_in(PRNGKey(seed), i)`, whatever n_runs."""
     total_timesteps: int = 100_000
-    """Env steps per run (the paper's 100k); rounded up to whole updates, as SB3 does."""
+    """Env steps per run (the paper's 100k), at least one update (ppo.n_envs * ppo.n_steps);
+    rounded up to whole updates, as SB3 does."""
     chunk_updates: int = 7
     """PPO updates per chunk; metrics and checkpoints reach disk after each chunk."""
     ppo: PPOConfig = dataclasses.field(default_factory=PPOConfig)
@@ -149,6 +151,11 @@ def _check_sweep(cfg: SweepConfig) -> None:
             _fail(name, f"must be >= 1, got {getattr(cfg, name)}")
     if cfg.seed < 0:
         _fail("seed", f"must be >= 0, got {cfg.seed}")
+    spu = cfg.ppo.samples_per_update
+    if cfg.total_timesteps < spu:
+        _fail("total_timesteps", f"{cfg.total_timesteps} is less than one PPO update "
+                                 f"(ppo.n_envs * ppo.n_steps = {cfg.ppo.n_envs} * {cfg.ppo.n_steps} = {spu} "
+                                 f"env steps); set total_timesteps >= {spu} or make ppo.n_envs / ppo.n_steps smaller")
     try:
         task = _task_config(cfg.env_overrides)
     except (ValueError, TypeError) as e:
@@ -274,15 +281,32 @@ def apply_sets(values: dict[str, Any], sets: Sequence[str]) -> dict[str, Any]:
             node = node.setdefault(part, {})
             if not isinstance(node, dict):
                 raise SweepConfigError(f"--set {key}: {part!r} is not a mapping")
-        node[parts[-1]] = load_yaml(raw)
+        node[parts[-1]] = _parse_yaml(raw, f"--set {item}")
     return values
+
+
+def _parse_yaml(text: str, source: str) -> Any:
+    """`load_yaml(text)`, a syntax error raised as a SweepConfigError naming `source`, line and column."""
+    try:
+        return load_yaml(text)
+    except yaml.YAMLError as e:
+        raise SweepConfigError(f"{source}: {describe_yaml_error(e, text)}; fix it and run again") from None
 
 
 def load_sweep(path: str | pathlib.Path | None = None, sets: Sequence[str] = ()) -> SweepConfig:
     """A YAML file's overrides of the defaults, then `--set key=value` overrides."""
     values: dict[str, Any] = {}
     if path is not None:
-        loaded = load_yaml(pathlib.Path(path).read_text())
+        path = pathlib.Path(path)
+        if not path.is_file():
+            what = "is a folder, not a YAML file" if path.is_dir() else "does not exist"
+            raise SweepConfigError(f"sweep config {path} {what}; name a YAML file such as "
+                                   f"configs/quick.yaml (configs/ holds the shipped ones)")
+        try:
+            text = path.read_text()
+        except (OSError, UnicodeDecodeError) as e:
+            raise SweepConfigError(f"sweep config {path} cannot be read ({e}); name a readable YAML file") from None
+        loaded = _parse_yaml(text, f"sweep config {path}")
         if loaded is not None and not isinstance(loaded, Mapping):
             raise SweepConfigError(f"{path}: expected a mapping of sweep config keys")
         values = dict(loaded or {})

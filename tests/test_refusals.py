@@ -1,0 +1,336 @@
+"""Every bad input ends in one named error: exit status 2, one line `bottlefarm <cmd>: error: ...`
+that says what was wrong and what to do, no traceback, nothing written or changed on disk.
+
+One table (`CASES`) drives the CLI rows: each builds its inputs in a fresh folder (the working
+directory of the call, so default output paths land there too), runs `cli.main` in-process, and
+compares a snapshot of the folder's files (paths, sizes and SHA-256) before and after. A few rows
+also run in a fresh interpreter (`python -m bottlefarm.cli`), where the top level would print a
+traceback. The sweep the resume and deploy rows use is trained once for the module, with the
+shapes of tests/test_farm.py (so its compiled chunk program is shared through the cache).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import os
+import pathlib
+import re
+import shutil
+import subprocess
+import sys
+from collections.abc import Callable
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from bottlefarm import cli
+from bottlefarm.train import loop, sweep
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+QUICK = str(ROOT / "configs/quick.yaml")
+# tests/test_farm.py's shapes (4 runs, chunks of 2 updates of 512 steps); 4 updates = 2 chunks.
+SETS = ["n_runs=4", "total_timesteps=2048", "chunk_updates=2"]
+DIVERGING = "learning_rates=[1.0e-3, 1.0e-3, 1.0e-3, 1.0e+30]"  # run 3 fails at update 1
+
+
+# --- fixtures ------------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory) -> pathlib.Path:
+    """A sweep stopped after its first chunk (updates 1-2 of 4), run 3 marked failed at update 1."""
+    out = tmp_path_factory.mktemp("refusals") / "sweep"
+    cfg = sweep.load_sweep(QUICK, [*SETS, DIVERGING, f"out={out}"])
+    loop.run_sweep(cfg, max_chunks=1, show_progress=False)
+    assert json.loads((out / "status.json").read_text())["failed_runs"] == [3]
+    return out
+
+
+class _Env(gym.Env):
+    """Spaces only: SB3 builds and saves a PPO on it without stepping."""
+
+    def __init__(self, obs_size: int, action_size: int):
+        self.observation_space = gym.spaces.Box(-2.0, 2.0, (obs_size,), np.float32)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (action_size,), np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        return np.zeros(self.observation_space.shape, np.float32), {}
+
+    def step(self, action):
+        raise RuntimeError("never stepped")
+
+
+def sb3_zip(path: pathlib.Path, obs_size: int = 24, action_size: int = 2) -> pathlib.Path:
+    from stable_baselines3 import PPO
+
+    PPO("MlpPolicy", _Env(obs_size, action_size), device="cpu").save(path)
+    return path
+
+
+# --- the table -----------------------------------------------------------------------------------
+
+@dataclasses.dataclass(frozen=True)
+class Case:
+    id: str
+    setup: Callable[[pathlib.Path, pathlib.Path], list[str]]
+    """(folder, trained sweep) -> argv; writes the row's bad input into folder."""
+    words: tuple[str, ...]
+    """Key words of the message (regular expressions)."""
+    command: str
+    """The subcommand named in the message."""
+    needs_sweep: bool = False
+
+
+def _write(folder: pathlib.Path, name: str, text: str | bytes) -> str:
+    path = folder / name
+    path.write_bytes(text.encode() if isinstance(text, str) else text)
+    return str(path)
+
+
+def _copy(trained: pathlib.Path, folder: pathlib.Path) -> pathlib.Path:
+    out = folder / "sweep"
+    shutil.copytree(trained, out)
+    return out
+
+
+def _damaged_resume(name: str, damage: Callable[[pathlib.Path], None]):
+    def setup(folder, trained):
+        out = _copy(trained, folder)
+        damage(out / name)
+        return ["train", "--resume", "--out", str(out), "--no-progress"]
+    return setup
+
+
+def _truncate(path: pathlib.Path) -> None:
+    path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+
+
+def _pickled(path: pathlib.Path) -> None:
+    with np.load(path) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["leaf_00000"] = np.array([{"a": 1}], dtype=object)  # np.load refuses pickles
+    np.savez(path, **arrays)
+
+
+def _bad_metrics_line(path: pathlib.Path) -> None:
+    lines = path.read_text().splitlines(keepends=True)
+    lines.insert(2, "0,oops,512,0\n")
+    path.write_text("".join(lines))
+
+
+def _checkpoint_of_obs_size(folder: pathlib.Path, obs_size: int) -> str:
+    """A sweep folder whose one run's checkpoint is a network of `obs_size` inputs (another task's)."""
+    import jax
+
+    from bottlefarm.train import networks, results
+
+    params = jax.tree_util.tree_map(np.asarray, networks.init_params(jax.random.PRNGKey(0), obs_size, 2))
+    meta = {"network": {"obs_size": obs_size, "action_size": 2, "hidden_sizes": [64, 64], "activation": "tanh",
+                        "log_std": [0.0, 0.0], "action_low": -1.0, "action_high": 1.0},
+            "env": "unscrew", "env_overrides": {"mode": "kinematic"}, "sweep": "other", "run": 0,
+            "env_steps": 512, "n_updates": 1, "ep_rew_mean": -1.0, "failed": False}
+    results.write_run_checkpoint(folder / "other" / "checkpoints" / "run_000", "params", params, meta)
+    return str(folder / "other")
+
+
+def _train(*sets: str) -> Callable:
+    return lambda folder, trained: ["train", "--config", QUICK, "--no-progress",
+                                    *[x for s in sets for x in ("--set", s)]]
+
+
+# Config errors that load_sweep names by key (train --set ...): what the farm refuses before any env.
+CONFIG_ROWS = [
+    (["n_run=3"], r"unknown sweep config key.*n_run.*allowed keys.*n_runs"),
+    (["ppo.lr=0.1"], r"'ppo'.*unknown PPOConfig key.*lr.*learning_rate"),
+    (["n_runs=four"], r"'n_runs': expected int, got str"),
+    (["total_timesteps=1e5"], r"'total_timesteps': expected int, got float"),
+    (["n_runs=0"], r"'n_runs': must be >= 1"),
+    (["ppo.batch_size=100"], r"'ppo'.*batch_size.*must divide"),
+    (["ppo.gamma=1.5"], r"'ppo'.*gamma must be in \[0, 1\]"),
+    (["ppo.learning_rate=.inf"], r"'ppo'.*learning_rate must be a finite number, got inf"),
+    (["ppo.ent_coef=.nan"], r"'ppo'.*ent_coef must be a finite number"),
+    (["learning_rates=[1.0e-3, .inf]", "n_runs=2"], r"'learning_rates': values must be finite"),
+    (["total_timesteps=100"], r"'total_timesteps': 100 is less than one PPO update.*= 512.*total_timesteps >= 512"),
+    (["env=bottle"], r"'env': got 'bottle'; allowed: \['unscrew', 'unscrew_thread'\]"),
+    (["env=unscrew_thread"], r"'env_overrides.mode'.*kinematic"),
+    (["env_overrides.pitch=0.1"], r"'env_overrides'.*unknown task option.*pitch_range_m_per_rad"),
+    (["env_overrides.friction_range_nm=[0.5, 0.1]"], r"friction_range_nm.*low <= high"),
+    (["learning_rates=[1.0e-3]"], r"'learning_rates': needs one value per run \(n_runs=8\)"),
+    (["ent_coefs=[0, 0, 0, 0, 0, 0, 0, -1]"], r"'ent_coefs': values must be >= 0"),
+    (["pitch_ranges_m_per_rad=[[3.0e-4, 4.0e-4]]"],
+     r"'pitch_ranges_m_per_rad': needs one \[low, high\] range per run \(n_runs=8\), got 1"),
+    (["n_runs=2", "friction_ranges_nm=[[0.1, 0.2], [0.5, 0.4]]"], r"'friction_ranges_nm': run 1: low 0.5 > high 0.4"),
+    (["n_runs=1", "pitch_ranges_m_per_rad=[[0.0, 3.0e-4]]"], r"'pitch_ranges_m_per_rad': run 0: low must be > 0"),
+    (["n_runs=1", "friction_ranges_nm=[[-0.1, 0.2]]"], r"'friction_ranges_nm': run 0: low must be >= 0"),
+    (["n_runs=1", "friction_ranges_nm=[0.1, 0.2]"],
+     r"'friction_ranges_nm': run 0: expected a \[low, high\] pair, got 0.1"),
+    (["n_runs=1", "pitch_ranges_m_per_rad=[[3e-4, four]]"],
+     r"'pitch_ranges_m_per_rad': run 0: expected finite numbers, got \[0.0003, 'four'\]"),
+    (["friction_ranges_nm=0.3"], r"'friction_ranges_nm': expected tuple or NoneType, got float"),
+    (["name=a/b"], r"'name'"),
+    (["chunk_updates"], r"--set expects key=value"),
+    (["n_runs=[1"], r"--set n_runs=\[1: not valid YAML at line 1"),
+]
+
+CASES = [
+    *[Case(f"set:{' '.join(sets)}", _train(*sets), (match,), "train") for sets, match in CONFIG_ROWS],
+    Case("yaml-syntax", lambda f, t: ["train", "--config", _write(f, "bad.yaml", "name: [quick\nn_runs: 2\n")],
+         (r"sweep config .*bad\.yaml: not valid YAML at line \d+", "fix it"), "train"),
+    Case("yaml-tab", lambda f, t: ["train", "--config", _write(f, "tab.yaml", "name: x\nppo:\n\tn_envs: 4\n")],
+         (r"tab\.yaml: not valid YAML at line 3, column 1", "never tabs"), "train"),
+    Case("config-missing", lambda f, t: ["train", "--config", str(f / "none.yaml")],
+         (r"none\.yaml does not exist", "configs/quick.yaml"), "train"),
+    Case("config-folder", lambda f, t: ["train", "--config", str(f)], ("is a folder, not a YAML file",), "train"),
+    Case("resume-no-saved-config", lambda f, t: ["train", "--resume", "--out", str(f / "nothing")],
+         (r"nothing/config\.yaml does not exist", "--out <the sweep's folder>"), "train"),
+    Case("resume-state-truncated", _damaged_resume("state.npz", _truncate),
+         (r"state\.npz is damaged", "put back a good copy", "--out"), "train", needs_sweep=True),
+    Case("resume-state-empty", _damaged_resume("state.npz", lambda p: p.write_bytes(b"")),
+         (r"state\.npz is damaged",), "train", needs_sweep=True),
+    Case("resume-state-garbage", _damaged_resume("state.npz", lambda p: p.write_bytes(os.urandom(4096))),
+         (r"state\.npz is damaged",), "train", needs_sweep=True),
+    Case("resume-state-pickled", _damaged_resume("state.npz", _pickled),
+         (r"state\.npz is damaged", "pickle"), "train", needs_sweep=True),
+    Case("resume-status-json", _damaged_resume("status.json", lambda p: p.write_text('{"updates_done": 2,')),
+         (r"status\.json is damaged", "not JSON", "delete status.json and resume again"), "train", needs_sweep=True),
+    Case("resume-metrics-csv", _damaged_resume("metrics.csv", _bad_metrics_line),
+         (r"metrics\.csv is damaged", "line 3"), "train", needs_sweep=True),
+    Case("resume-metrics-header", _damaged_resume("metrics.csv", lambda p: p.write_text("a,b\n1,2\n")),
+         (r"metrics\.csv is damaged", "header"), "train", needs_sweep=True),
+    Case("import-obs-10", lambda f, t: ["deploy", "--import", str(sb3_zip(f / "p10.zip", 10)), "--out", str(f / "imp")],
+         ("10 observations", "needs 24 observations"), "deploy"),
+    Case("import-action-3", lambda f, t: ["deploy", "--import", str(sb3_zip(f / "a3.zip", 24, 3)),
+                                          "--out", str(f / "imp")],
+         ("3 actions", "2 actions"), "deploy"),
+    Case("pipeline-obs-10", lambda f, t: ["pipeline", "--policy", str(sb3_zip(f / "p10.zip", 10)),
+                                          "--out", str(f / "pipe"), "--runs", "1"],
+         ("10 observations", "needs 24 observations"), "pipeline"),
+    Case("pipeline-truncated-zip", lambda f, t: ["pipeline", "--policy", _write(
+        f, "cut.zip", (sb3_zip(f / "good.zip")).read_bytes()[:3000]), "--out", str(f / "pipe"), "--runs", "1"],
+         ("not a loadable SB3 PPO zip", "bottlefarm deploy"), "pipeline"),
+    Case("pipeline-missing-zip", lambda f, t: ["pipeline", "--policy", str(f / "none.zip"), "--out", str(f / "pipe")],
+         ("not found", "bottlefarm deploy"), "pipeline"),
+    Case("pipeline-seed", lambda f, t: ["pipeline", "--policy", str(f / "none.zip"), "--seed", "-1",
+                                        "--out", str(f / "pipe")],
+         ("--seed", ">= 0"), "pipeline"),
+    Case("pipeline-runs", lambda f, t: ["pipeline", "--policy", str(f / "none.zip"), "--runs", "0",
+                                        "--out", str(f / "pipe")],
+         ("--runs", ">= 1"), "pipeline"),
+    Case("deploy-failed-run", lambda f, t: ["deploy", str(_copy(t, f)), "--run", "3", "--out", str(f / "p.zip")],
+         ("run 3 .* marked failed", "update 1", "--best", "--allow-failed"), "deploy", needs_sweep=True),
+    Case("deploy-obs-10-checkpoint", lambda f, t: ["deploy", _checkpoint_of_obs_size(f, 10), "--out", str(f / "p.zip")],
+         ("10 observations", "needs 24 observations"), "deploy"),
+    Case("deploy-no-sweep", lambda f, t: ["deploy", str(f / "none"), "--out", str(f / "p.zip")],
+         ("no checkpoints/ folder",), "deploy"),
+    Case("deploy-format", lambda f, t: ["deploy", str(f), "--format", "onnx", "--out", "x.zip"],
+         ("writes a .onnx file",), "deploy"),
+    Case("gap-flat-pitch", lambda f, t: ["gap", "--policy", str(f / "none.zip"), "--out", str(f / "gap"),
+                                         "--realism", "pitch_ranges_mm_per_turn=[1.8, 2.0]"],
+         (r"pitch_ranges_mm_per_turn=\[1.8, 2.0\]", r"\[\[1.8, 2.0\], \[3.5, 4.0\]\]"), "gap"),
+    Case("gap-scalar-friction", lambda f, t: ["gap", "--policy", str(f / "none.zip"), "--out", str(f / "gap"),
+                                              "--realism", "friction_range_nm=0.7"],
+         (r"friction_range_nm=0.7", r"\[low, high\] pair"), "gap"),
+    Case("gap-bad-yaml", lambda f, t: ["gap", "--policy", str(f / "none.zip"), "--realism", "latency_steps=[1"],
+         (r"--realism latency_steps=\[1: not valid YAML at line 1",), "gap"),
+    Case("plot-missing", lambda f, t: ["plot", "fig10", str(f / "none")], ("metrics.csv not found",), "plot"),
+    Case("compare-missing", lambda f, t: ["compare", str(f / "none")], ("not found",), "compare"),
+]
+
+
+def snapshot(folder: pathlib.Path) -> dict[str, tuple[int, str]]:
+    """{relative path: (size, sha256)} of every file and folder under `folder`."""
+    out = {}
+    for p in sorted(folder.rglob("*")):
+        rel = str(p.relative_to(folder))
+        out[rel] = (-1, "dir") if p.is_dir() else (p.stat().st_size, hashlib.sha256(p.read_bytes()).hexdigest())
+    return out
+
+
+@pytest.mark.parametrize("case", CASES, ids=[c.id for c in CASES])
+def test_refused_with_one_message_and_nothing_written(case, request, tmp_path, monkeypatch, capsys):
+    trained = request.getfixturevalue("trained") if case.needs_sweep else None
+    monkeypatch.chdir(tmp_path)
+    argv = case.setup(tmp_path, trained)
+    before = snapshot(tmp_path)
+    capsys.readouterr()
+    assert cli.main(argv) == 2
+    out, err = capsys.readouterr()
+    assert "Traceback" not in out + err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"bottlefarm {case.command}: error: "), err
+    for word in case.words:
+        assert re.search(word, err), (word, err)
+    assert snapshot(tmp_path) == before
+
+
+# --- a fresh interpreter: the top level prints no traceback (and shows one with --debug) -------------
+
+def _run(args: list[str], cwd: pathlib.Path, **env) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "bottlefarm.cli", *args], cwd=cwd, capture_output=True,
+                          text=True, timeout=300, env={**os.environ, "BOTTLEFARM_JAX_CACHE": "off", **env})
+
+
+def test_top_level_has_no_traceback_unless_debug(tmp_path, trained):
+    bad = _write(tmp_path, "bad.yaml", "name: x\nppo:\n\tn_envs: 4\n")
+    cut = _write(tmp_path, "cut.zip", sb3_zip(tmp_path / "good.zip").read_bytes()[:3000])
+    out = _copy(trained, tmp_path)
+    _truncate(out / "state.npz")
+    before = snapshot(tmp_path)
+    for args, word in ((["train", "--config", bad], "never tabs"),
+                       (["pipeline", "--policy", cut, "--out", str(tmp_path / "pipe")], "not a loadable"),
+                       (["train", "--resume", "--out", str(out)], "state.npz is damaged")):
+        r = _run(args, tmp_path)
+        assert r.returncode == 2 and "Traceback" not in r.stderr and word in r.stderr, r.stderr[-3000:]
+    r = _run(["train", "--config", bad], tmp_path, BOTTLEFARM_DEBUG="1")
+    assert r.returncode != 0 and "Traceback" in r.stderr and "SweepConfigError" in r.stderr
+    r = _run(["--debug", "train", "--config", bad], tmp_path)
+    assert r.returncode != 0 and "Traceback" in r.stderr
+    assert snapshot(tmp_path) == before
+
+
+# --- what is accepted instead ------------------------------------------------------------------
+
+def test_resume_without_config_reads_the_saved_one(tmp_path, trained, capsys):
+    """`train --resume --out DIR` finishes the sweep from DIR/config.yaml; metrics.csv keeps LF."""
+    out = _copy(trained, tmp_path)
+    assert cli.main(["train", "--resume", "--out", str(out), "--no-progress"]) == 0
+    status = json.loads((out / "status.json").read_text())
+    assert status["done"] and status["updates_done"] == 4 and status["failed_runs"] == [3]
+    data = (out / "metrics.csv").read_bytes()
+    assert b"\r" not in data and data.count(b"\n") == 1 + 4 * 4
+    # --set that differs from the saved config is refused, naming the key
+    capsys.readouterr()
+    assert cli.main(["train", "--resume", "--out", str(out), "--set", "seed=3"]) == 2
+    assert "config differs" in capsys.readouterr().err
+
+
+def test_deploy_allow_failed_records_the_failure(tmp_path, trained):
+    from bottlefarm.deploy import convert
+
+    out = tmp_path / "failed.zip"
+    assert cli.main(["deploy", str(trained), "--run", "3", "--allow-failed", "--out", str(out)]) == 0
+    meta = convert.read_metadata(out)
+    assert meta["failed"] is True and meta["failed_at_update"] == 1 and meta["env_steps"] == 0
+    assert cli.main(["deploy", str(trained), "--run", "0", "--out", str(tmp_path / "ok.zip")]) == 0
+    meta = convert.read_metadata(tmp_path / "ok.zip")
+    assert meta["failed"] is False and meta["env_steps"] == 2 * 512
+
+
+@pytest.mark.parametrize("field, value, words", [
+    ("x_range_m", (math.nan, 0.7), "finite"),
+    ("y_range_m", (0.0, math.inf), "finite"),
+    ("x_range_m", (0.2, 0.4), "table top, x in [0.55, 1.15]"),
+    ("y_range_m", (0.3, 0.8), "table top, y in [-0.50, 0.50]"),
+    ("x_range_m", (0.7, 0.62), "low > high"),
+    ("seed", -1, "--seed"),
+])
+def test_pipeline_config_refuses_placements_off_the_table(field, value, words):
+    """No command-line option sets the placement ranges; the config refuses them for API callers."""
+    from bottlefarm.errors import UserError
+    from bottlefarm.pipeline import run
+
+    with pytest.raises(UserError, match=re.escape(words)):
+        run.PipelineConfig(**{field: value})
