@@ -1,8 +1,9 @@
 """Resume on the dynamic MJX env: `state.npz` keeps only what the next step reads.
 
 `UnscrewEnv.checkpoint_state` zeroes every `mjx.Data` field outside `STEP_INPUTS` before the
-farm writes the state (at 12,800 worlds the Data would be ~340 MB a chunk); a kill after one
-chunk and a resume must still give bit-identical metrics and state to an uninterrupted run.
+farm writes the state (else a study's whole Data, thousands of worlds, is rewritten every
+chunk); a kill after one chunk and a resume must still give bit-identical metrics, TensorBoard
+events and state to an uninterrupted run.
 """
 
 from __future__ import annotations
@@ -13,8 +14,8 @@ import jax
 import numpy as np
 
 from bottlefarm.train import farm as F
-from bottlefarm.train import loop, results, sweep
-from tests.sweep_checks import assert_same_state
+from bottlefarm.train import loop, results, sweep, tb_log
+from tests.sweep_checks import assert_same_state, read_scalars
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 SETS = ["n_runs=1", "ppo.n_envs=2", "ppo.n_steps=8", "ppo.n_epochs=1", "ppo.batch_size=16",
@@ -36,6 +37,8 @@ def test_dynamic_resume_from_the_compact_state_is_bit_identical(tmp_path):
     loop.run_sweep(config(straight), show_progress=False)
     assert (killed / "metrics.csv").read_text() == (straight / "metrics.csv").read_text()
     assert_same_state(killed, straight)
+    events = [read_scalars(tb_log.run_folder(f / "tb", 0)) for f in (killed, straight)]
+    assert events[0] == events[1] and len(events[0]["train/loss"]) == 2
 
 
 def test_checkpoint_state_keeps_the_step_inputs(tmp_path):

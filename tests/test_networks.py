@@ -27,7 +27,7 @@ def test_orthogonal_matches_jax_initializer(shape):
 
 def test_batched_init_program_calls_no_lapack():
     """A vmapped QR runs LAPACK on XLA's CPU intra-op pool, which fans out into that same pool;
-    two at once on a 2-core machine deadlocked the farm's init (both workers waiting)."""
+    two at once on a 2-core machine can deadlock the farm's init (both workers waiting)."""
     train = ppo.make_train(PPOConfig(n_envs=2, n_steps=8, batch_size=8), ReachEnv())
     keys = jax.random.split(jax.random.PRNGKey(0), 4)
     text = jax.jit(jax.vmap(train.init)).lower(keys).as_text()

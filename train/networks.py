@@ -48,7 +48,7 @@ def orthogonal_kernels(keys: Sequence[jax.Array], shapes: Sequence[tuple[int, in
     (orthogonal to float32 rounding). Zero rows and columns pad the draws to one shape and
     change no real column. Not `jnp.linalg.qr`: a vmapped QR on jax's CPU runs LAPACK on XLA's
     intra-op pool and fans out into that same pool; with two workers (a 2-core machine) two such
-    QRs at once left every worker waiting, and the farm's init hung.
+    QRs at once can leave every worker waiting on the other, and the farm's init never ends.
     """
     draws = [jax.random.normal(key, (n_in, n_out) if n_in >= n_out else (n_out, n_in), jnp.float32)
              for key, (n_in, n_out) in zip(keys, shapes)]
