@@ -22,13 +22,10 @@ import numpy as np
 
 from bottlefarm.train import results as R
 from bottlefarm.train import tb_log
+from bottlefarm.train.resume_check import ResumeError
 from bottlefarm.train.sweep import SweepConfig, dr_ranges, load_sweep, save_resolved
 
 REWARD_KEY = "rollout/ep_rew_mean"
-
-
-class ResumeError(RuntimeError):
-    """The output folder and the request (fresh run or --resume) do not fit together."""
 
 
 def _check_out_dir(cfg: SweepConfig, resume: bool) -> pathlib.Path:

@@ -93,12 +93,14 @@ def append_metrics(path: pathlib.Path, rows: Sequence[dict]) -> None:
 
 
 def truncate_metrics(path: pathlib.Path, max_update: int) -> None:
-    """Drop rows of metrics.csv with update > max_update (a chunk lost to a kill)."""
+    """Drop rows of metrics.csv with update > max_update (a chunk lost to a kill), and a last
+    line a kill tore mid-append (fewer fields than the header: it belongs to that chunk)."""
     if not path.exists():
         return
     with open(path, newline="") as f:
         reader = csv.DictReader(f)
-        fields, rows = reader.fieldnames, [r for r in reader if int(r["update"]) <= max_update]
+        fields = reader.fieldnames
+        rows = [r for r in reader if None not in r.values() and int(r["update"]) <= max_update]
     buf = io.StringIO()
     writer = csv.DictWriter(buf, fieldnames=fields, lineterminator="\n")
     writer.writeheader()
