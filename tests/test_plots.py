@@ -117,3 +117,13 @@ def test_compare_table_stays_aligned_with_long_labels(tmp_path):
                 else:  # right-aligned: ends where its header ends
                     end = start + len(col)
                     assert line[end:end + 2] in ("  ", "") and line[end - 1] != " ", (col, line)
+
+
+def test_steps_to_converge_ignore_partial_windows(tmp_path):
+    """Update 1's mean of 10 episodes happens to equal the plateau; convergence is judged from
+    update 2 on, the first with 100 episodes, and comes at update 5."""
+    rewards = [[-100.0, -400.0, -300.0, -200.0, -100.0, -100.0]]
+    a = write_sweep(tmp_path / "a", rewards, [[10] * UPDATES], [[10, 100, 200, 300, 400, 500]])
+    _, table = plots.run_table(a)
+    assert table[0]["steps_to_converge"] == 512.0 * 5
+    assert plots.steps_to_converge(np.array(rewards[0]), 512.0 * np.arange(1, 7)) == 512.0

@@ -9,7 +9,8 @@ failed (diverged) are left out of the curves and counted in the legend.
 
 Compare: per run, the final ep_rew_mean, the env steps to converge, the final success rate
 and the best checkpoint. "Converged" is the first update whose ep_rew_mean lies within
-`tol` (5%) of |plateau| of the plateau, the mean over the last 10% of updates (at least one).
+`tol` (5%) of |plateau| of the plateau, the mean over the last 10% of updates (at least one),
+both over the updates whose window holds W episodes (those Fig. 10 draws).
 Failed and unconverged runs are drawn with their own markers and counted in the legend.
 """
 
@@ -136,11 +137,11 @@ def fig10(folders: Sequence[str | pathlib.Path], out: str | pathlib.Path = "fig1
                ylabel=f"ep_len_mean (steps, last {w} episodes)")
     ax_rew.set(title="(b) episode reward", xlabel="env steps",
                ylabel=f"ep_rew_mean (last {w} episodes)")
-    caption = (f"mean +- std over healthy runs; each curve starts where every run's window holds "
+    caption = (f"mean +- std over healthy runs; a curve starts where every run's window holds "
                f"{w} finished episodes")
     if bounded:
-        caption += (f"\n{', '.join(bounded)}: no episode count logged, only updates with fewer "
-                    f"env steps than {w} x ep_len_mean are left out")
+        caption += (f"\n{', '.join(bounded)}: no episode count in metrics.csv, so only updates "
+                    f"provably short of it (env steps < {w} x ep_len_mean) are left out")
     fig.suptitle(caption, fontsize=9)
     for ax in (ax_len, ax_rew):
         ax.set_xlim(left=0)
@@ -169,11 +170,13 @@ def run_table(folder: str | pathlib.Path, tol: float = 0.05, name: str | None = 
               m: dict[str, np.ndarray] | None = None) -> tuple[str, list[dict]]:
     """(sweep name, one row per run: final reward, steps to converge, success, best ckpt).
 
+    Steps to converge are judged on the updates with a full episode window (module docstring);
     `last_reward` is the run's last finite ep_rew_mean (for a failed run: before it failed) and
     `env_steps` the steps it trained; a failed run's final values are NaN."""
     folder = pathlib.Path(folder)
     if m is None:
         name, m = load_sweep_metrics(folder)
+    judged = np.where(window_full(m, stats_window(folder))[0], m[REWARD], np.nan)
     rows = []
     for i, run in enumerate(m["run"][:, 0].astype(int)):
         failed = bool((m["failed"][i] > 0).any())
@@ -184,7 +187,7 @@ def run_table(folder: str | pathlib.Path, tol: float = 0.05, name: str | None = 
             "sweep": name, "run": int(run), "failed": failed,
             "final_reward": float("nan") if failed else float(m[REWARD][i, -1]),
             "steps_to_converge": float("nan") if failed else
-            steps_to_converge(m[REWARD][i], m["env_steps"][i], tol),
+            steps_to_converge(judged[i], m["env_steps"][i], tol),
             "success_rate": float("nan") if failed else float(m[SUCCESS][i, -1]),
             "last_reward": float(finite[-1]) if finite.size else float("nan"),
             "env_steps": int(np.nanmax(m["env_steps"][i])),
