@@ -86,7 +86,7 @@ jax.config.update("jax_compilation_cache_dir", sys.argv[1])
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 2.0)
 env = mjx_env.make("unscrew_thread")
 pitch, fric, act = _grid()
-cells = [0, 11, 19, 22]  # 1.5 mm/turn at 0.05 N*m (0.4) and 2 N*m (1.0), 3.5 and 4.5 mm/turn
+cells = [0, 5, 15, 20]  # (mm/turn, N*m, action): (1.5, 0.05, 0.4) (1.5, 2, 1) (3.5, 0.3, 1) (4.5, 0.3, 0.4)
 r = thread_ratios(env, jax.jit(jax.vmap(env.reset)), jax.jit(env.step_batch), pitch[cells], fric[cells], act[cells])
 print(json.dumps(r.tolist()))
 """
