@@ -21,10 +21,8 @@ fi
 python3 -m compileall -q -j 0 assets bench bottlefarm deploy evaluation mjx_env pipeline train >/dev/null
 export PYTHONPATH="$PWD/.site:$PWD${PYTHONPATH:+:$PYTHONPATH}" PYTHONUNBUFFERED=1
 [ -d .robotdata ] && export BOTTLEFARM_ROBOT_DATA="$PWD/.robotdata"
-# The benchmarks render nothing; glfw imports without EGL loaders (MUJOCO_GL=egl needs libEGL).
-export MUJOCO_GL="${MUJOCO_GL:-glfw}"
 # mujoco.mjx's own import lines about its optional Warp backend, dropped from the output.
-nowarp() { grep -v "import warp\|import mujoco_warp"; }
+nowarp() { grep --line-buffered -v "import warp\|import mujoco_warp"; }
 # card: the accelerator's short name for file names, e.g. h100, h200, h100x2 (two cards), cpu.
 card() {
   local names n
