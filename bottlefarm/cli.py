@@ -33,29 +33,28 @@ def _sweep_config(args: argparse.Namespace):
 
 def _train(args: argparse.Namespace) -> int:
     cfg = _sweep_config(args)
-    if args.resume and args.trainer == "farm":
-        from bottlefarm.train.resume_check import check_resume_folder
+    from bottlefarm.train import distributed
 
-        check_resume_folder(cfg.out_dir)  # before the env is built or anything compiles
-    if os.environ.get("JAX_COORDINATOR_ADDRESS"):  # multi-host: see train/farm.py
-        import jax
-
-        jax.distributed.initialize()
+    if distributed.initialize() > 1 and args.trainer == "brax":
+        raise UserError("--trainer brax trains on one process; unset JAX_COORDINATOR_ADDRESS, "
+                        "JAX_NUM_PROCESSES and JAX_PROCESS_ID (or use the farm)")
     if args.trainer == "brax":
         from bottlefarm.train import brax_ppo
 
         result = brax_ppo.train_sweep(cfg)
         print(json.dumps(result, indent=2))
         return 0
-    from bottlefarm.train.loop import ResumeError, run_sweep
+    from bottlefarm.train.loop import run_sweep  # its ResumeError is a UserError
 
     try:
         status = run_sweep(cfg, resume=args.resume, show_progress=not args.no_progress)
-    except ResumeError as e:
-        if isinstance(e, UserError):
-            raise
-        raise UserError(str(e)) from e
-    print(json.dumps(status, indent=2))
+    except distributed.PeerLostError as e:
+        # End now: JAX's shutdown would wait for the lost process at its barrier, then abort.
+        print(format_error("train", e), file=sys.stderr, flush=True)
+        sys.stdout.flush()
+        os._exit(2)
+    if status:  # every process trains; process 0 reports
+        print(json.dumps(status, indent=2))
     return 1 if len(status.get("failed_runs", [])) == cfg.n_runs else 0
 
 

@@ -5,8 +5,8 @@ finished sweep equals an uninterrupted one.
 
 A tiny sweep (configs/quick.yaml, 2 runs, 8 chunks of one update) is trained once without
 interruption (the reference), then again in another folder, killed and restarted with
-`bottlefarm train ... --resume` (as a user would: `--resume` whenever the folder holds a
-config.yaml) until it finishes; a finished sweep is compared and, while kills remain, a new one
+`bottlefarm train ... --resume` (without --resume while no chunk has landed, as its message
+says) until it finishes; a finished sweep is compared and, while kills remain, a new one
 starts. Kill moments rotate over three kinds:
 
 - `random`: uniformly within the reference run's wall time (imports, compile, chunks, writes);
@@ -40,10 +40,11 @@ MODES = ("random", "append", "tmp")
 
 
 def train_command(out: pathlib.Path, sets=SETS) -> list[str]:
-    """`bottlefarm train` of the tiny sweep into `out`, with --resume once the folder holds a config."""
+    """`bottlefarm train` of the tiny sweep into `out`, with --resume once a chunk has landed
+    (state.npz); before that, `--resume` says to start again without it, which is what this does."""
     cmd = [sys.executable, "-m", "bottlefarm.cli", "train", "--config", str(ROOT / "configs/quick.yaml"),
            "--out", str(out), "--no-progress", *[x for s in sets for x in ("--set", s)]]
-    return cmd + (["--resume"] if (out / "config.yaml").exists() else [])
+    return cmd + (["--resume"] if (out / "state.npz").exists() else [])
 
 
 def _env(cache: pathlib.Path) -> dict[str, str]:

@@ -22,29 +22,46 @@ import numpy as np
 
 from bottlefarm.train import results as R
 from bottlefarm.train import tb_log
-from bottlefarm.train.resume_check import ResumeError
-from bottlefarm.train.sweep import SweepConfig, dr_ranges, load_sweep, save_resolved
+from bottlefarm.train.resume_check import ResumeError, check_resume_folder
+from bottlefarm.train.sweep import SweepConfig, SweepConfigError, dr_ranges, load_sweep, save_resolved
 
 REWARD_KEY = "rollout/ep_rew_mean"
 
 
 def _check_out_dir(cfg: SweepConfig, resume: bool) -> pathlib.Path:
+    """The output folder, checked before any env or compile: a resume needs a landed chunk
+    (state.npz, checked by `resume_check.check_resume_folder`) and the saved config; a fresh
+    sweep needs a folder where no chunk has landed (no state.npz, no status.json; metrics rows
+    only of this same config's first chunk, which a kill cut short and the new start drops)."""
     out = cfg.out_dir
     state_path = out / "state.npz"
     if resume:
         if not state_path.exists():
-            raise ResumeError(f"--resume: no {state_path}; start the sweep without --resume")
+            landed = (out / "status.json").exists()
+            raise ResumeError(f"--resume: no {state_path}; "
+                              + ("it was removed, so the sweep cannot continue: train into a new folder (--out)"
+                                 if landed else "no chunk landed yet: start the sweep again without --resume"))
         saved = load_sweep(out / "config.yaml")
         if saved.to_dict() | {"out": ""} != cfg.to_dict() | {"out": ""}:
             diff = {k: (v, cfg.to_dict()[k]) for k, v in saved.to_dict().items()
                     if k != "out" and cfg.to_dict()[k] != v}
             raise ResumeError(f"--resume: config differs from {out / 'config.yaml'} "
                               f"(saved, requested): {diff}")
-    elif state_path.exists() or (out / "metrics.csv").exists():
+        check_resume_folder(out)
+    elif state_path.exists() or (out / "status.json").exists() or (
+            (out / "metrics.csv").exists() and not _same_config(cfg, out / "config.yaml")):
         raise ResumeError(f"{out} already holds a sweep; pass --resume to continue it or "
                           f"--out to write elsewhere")
     out.mkdir(parents=True, exist_ok=True)
     return out
+
+
+def _same_config(cfg: SweepConfig, path: pathlib.Path) -> bool:
+    """`path` (a saved config.yaml) holds `cfg`, but for its output folder."""
+    try:
+        return path.is_file() and load_sweep(path).to_dict() | {"out": ""} == cfg.to_dict() | {"out": ""}
+    except SweepConfigError:
+        return False
 
 
 def _network_meta(cfg: SweepConfig, farm, params_run: dict) -> dict[str, Any]:
@@ -118,7 +135,10 @@ def run_sweep(cfg: SweepConfig, *, resume: bool = False, env: Any = None, show_p
     farm = F.build_farm(cfg, env=env)
     writer = F.is_writer()
     if resume:
-        host_state, saved = R.load_state(out / "state.npz", farm.state_shapes())
+        try:
+            host_state, saved = R.load_state(out / "state.npz", farm.state_shapes())
+        except ValueError as e:  # arrays of another env or PPO shape
+            raise ResumeError(f"--resume: {e}; train this config into a new folder (--out)") from None
         state = farm.shard(host_state)
         failed = farm.shard(np.pad(saved["failed"], (0, farm.n_slots - cfg.n_runs), mode="edge"))
         progress = {k: np.array(v) for k, v in saved.items()}
@@ -128,6 +148,7 @@ def run_sweep(cfg: SweepConfig, *, resume: bool = False, env: Any = None, show_p
     else:
         if writer:
             save_resolved(cfg, out / "config.yaml")
+            (out / "metrics.csv").unlink(missing_ok=True)  # rows of a first chunk that never landed
             tb_log.drop_after(out / "tb", 0)  # files of an earlier sweep whose first chunk never landed
         farm.start_compile()  # in worker threads, overlapping the init
         state, failed = farm.init_state()

@@ -70,7 +70,8 @@ def metric_rows(metrics: Mapping[str, np.ndarray], first_update: int, failed_at:
 
 
 def append_metrics(path: pathlib.Path, rows: Sequence[dict]) -> None:
-    """Append rows to metrics.csv (header on first write), flushed to disk.
+    """Append rows to metrics.csv (header on first write), flushed to disk; lines end in LF, as
+    `truncate_metrics` rewrites them, so the file keeps one line ending through any resume.
 
     An existing file keeps its header: a sweep resumed by a version that logs other metrics
     goes on with the file's columns (a column the rows lack is written "nan", a column the file
@@ -84,7 +85,7 @@ def append_metrics(path: pathlib.Path, rows: Sequence[dict]) -> None:
             fields = next(csv.reader(f))
     new = not path.exists() or not path.stat().st_size
     with open(path, "a", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=fields, restval="nan", extrasaction="ignore")
+        writer = csv.DictWriter(f, fieldnames=fields, restval="nan", extrasaction="ignore", lineterminator="\n")
         if new:
             writer.writeheader()
         writer.writerows(rows)
