@@ -14,8 +14,8 @@ force/torque sensors, grasp sites and the head RGB-D camera. Collision modes:
 
 from __future__ import annotations
 
-import numpy as np
 import mujoco
+import numpy as np
 
 from bottlefarm.assets import constants as C
 from bottlefarm.assets import urdf

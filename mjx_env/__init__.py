@@ -1,11 +1,11 @@
 """The unscrew task: MJX envs (`make`), a CPU MuJoCo twin (`make_gym`), shared definition (`task`).
 
-Importing this package does not import JAX; `make` does.
+Importing this package (or `task`) does not import JAX; `make` does.
 """
 
 from __future__ import annotations
 
-ENV_NAMES = ("unscrew", "unscrew_thread")
+from bottlefarm.mjx_env.task import ENV_NAMES
 
 
 def make(name: str, **overrides):

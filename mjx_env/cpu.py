@@ -38,26 +38,32 @@ def wrist_force_world(data: mujoco.MjData, arm: I.ArmIds) -> np.ndarray:
     return data.site_xmat[arm.ft_site].reshape(3, 3) @ f
 
 
-def calibrate_k_b(model: mujoco.MjModel, settle_steps: int = 200, mean_steps: int = 100) -> float:
-    """K_b of Eq. 2: mean right-wrist F_z with the gripper exposed only to gravity.
+def hold_force_z(model: mujoco.MjModel, data: mujoco.MjData, settle_s: float, average_s: float) -> float:
+    """Eq. 2's K_b measurement: step `data` with its current commands for `settle_s`, then average
+    the right wrist's base-frame F_z (N) over the next `average_s` (durations rounded to whole
+    physics steps). The caller sets up what the gripper holds: K_b is the reading with the
+    end effector exposed only to gravity."""
+    arm = I.scene_ids(model).right
+    for _ in range(int(round(settle_s / model.opt.timestep))):
+        mujoco.mj_step(model, data)
+    readings = []
+    for _ in range(max(1, int(round(average_s / model.opt.timestep)))):
+        mujoco.mj_step(model, data)
+        readings.append(wrist_force_world(data, arm)[2])
+    return float(np.mean(readings))
 
-    The paper measured it on the robot; here the cap grip is released (weld off) and the
-    arms hold the pre-unscrew pose.
-    """
+
+def calibrate_k_b(model: mujoco.MjModel, settle_s: float = 0.8, average_s: float = 0.4) -> float:
+    """K_b of a task scene (`hold_force_z`): the pre-unscrew pose held, the cap grip released
+    (weld off) so the right gripper carries only itself."""
     data = mujoco.MjData(model)
     mujoco.mj_resetDataKeyframe(model, data, model.key("pre_unscrew").id)
-    ids = I.scene_ids(model)
-    data.ctrl[:] = data.qpos[ids.actuated_qpos]
+    data.ctrl[:] = data.qpos[I.scene_ids(model).actuated_qpos]
     try:
         data.eq_active[model.equality(C.CAP_GRASP_WELD).id] = 0
     except KeyError:
         pass
-    readings = []
-    for k in range(settle_steps + mean_steps):
-        mujoco.mj_step(model, data)
-        if k >= settle_steps:
-            readings.append(wrist_force_world(data, ids.right)[2])
-    return float(np.mean(readings))
+    return hold_force_z(model, data, settle_s, average_s)
 
 
 class UnscrewSim:

@@ -19,6 +19,8 @@ import math
 
 import numpy as np
 
+ENV_NAMES = ("unscrew", "unscrew_thread")
+"""The task's envs, one per scene (`mjx_env.make`, `mjx_env.make_gym`, sweep configs' `env`)."""
 OBS_SIZE = 24
 ACTION_SIZE = 2
 # Observation bounds of the Gymnasium spaces: rotation entries lie in [-1, 1] and grasp
@@ -119,20 +121,17 @@ class TaskConfig:
     solver_ls_iterations: int = 50
     """Solver line-search iterations (`opt.ls_iterations`)."""
     mjx_solver_iterations: int = 3
-    """Solver iterations in the MJX env (the CPU twin keeps `solver_iterations`). On the thread
-    scene 3 Newton iterations with 2 line-search ones give the same states as 8 + 8, bit for
-    bit, over 100 control steps of 256 worlds with pitch 0.2-0.8 mm/rad and friction 0.05-0.8
-    N*m (both at these defaults and at `paper.yaml`'s 12 x 1/120 s; 2 Newton iterations move the
-    relative angle by 3e-3 rad, 1 line-search one by 2e-3 rad); on this CPU a DR control step
-    of 256 worlds takes 4 % less time than at 4 + 4 (162 against 170 ms, interleaved runs; 4 + 4
-    took 17 % less than 8 + 8); they match the CPU twin to 1e-4 rad (tested)."""
+    """Newton solver iterations in the MJX env (the CPU twin keeps `solver_iterations`): few, as a
+    vmapped batch pays for every world's iterations. They hold the thread within 1 % of Eq. 1 over
+    1.5-4.5 mm/turn and 0.05-2 N*m in any batch (tests/test_thread.py), and the twin's relative
+    angle within 1e-2 rad over 50 control steps (tests/test_twin.py)."""
     mjx_ls_iterations: int = 2
     """Line-search iterations in the MJX env (see `mjx_solver_iterations`). Each costs its full
     time in a vmapped batch: MJX's line search is a scan whose `cond` becomes a select."""
     mjx_solver_tolerance: float = 1e-6
     """Solver tolerance in the MJX env (MuJoCo's `opt.tolerance`). A vmapped batch iterates
     until every world is below it; at MuJoCo's 1e-8, which float32 rarely reaches, it always
-    spends all `mjx_solver_iterations`. 1e-6 keeps the twin's 1e-4 rad agreement."""
+    spends all `mjx_solver_iterations`."""
     lean_scene: bool = True
     """Task scene with the idle joints (torso, head, fingers) welded at the Fig. 9 pose and no
     robot joint friction or limits (`assets.scenes.unscrew_spec(lean=True)`): 16 instead of 23
@@ -219,13 +218,10 @@ class TaskConfig:
         model.opt.ls_iterations = self.solver_ls_iterations
 
 
-TASK_SCENES = ("unscrew", "unscrew_thread")
-
-
 def check_scene(scene: str, cfg: TaskConfig) -> TaskConfig:
     """`cfg` if it can run on `scene`, else a ValueError saying why."""
-    if scene not in TASK_SCENES:
-        raise ValueError(f"scene must be one of {TASK_SCENES}, got {scene!r}")
+    if scene not in ENV_NAMES:
+        raise ValueError(f"scene must be one of {ENV_NAMES}, got {scene!r}")
     if cfg.mode == "kinematic" and scene != "unscrew":
         raise ValueError("kinematic mode has no dynamics, so no thread: use scene 'unscrew'")
     return cfg

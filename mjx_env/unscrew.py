@@ -22,9 +22,7 @@ from brax.envs.base import Env, State
 from mujoco import mjx
 
 from bottlefarm.assets import ids as I
-from bottlefarm.mjx_env import chain
-from bottlefarm.mjx_env import cpu
-from bottlefarm.mjx_env import randomize
+from bottlefarm.mjx_env import chain, cpu, randomize
 from bottlefarm.mjx_env import task as T
 
 
@@ -196,9 +194,8 @@ class UnscrewEnv(Env):
         wrist's force (with the thread), after the last substep only. That reading is computed
         once, from the last substep's forward pass with the velocity it started from, which is
         what `mj_step` writes (it reads sensors before integrating; equal within 1e-5, tested).
-        Without the thread `sensordata` is not kept up to date. On this CPU: 12 % of the
-        physics time. `batched`: `params` and `d` have a leading world axis, and the loop runs
-        around `jax.vmap(mjx.step)` (see `step_batch`)."""
+        Without the thread `sensordata` is not kept up to date. `batched`: `params` and `d` have
+        a leading world axis, and the loop runs around `jax.vmap(mjx.step)` (see `step_batch`)."""
 
         def physics(p, dd):
             m = self.world_model(p)

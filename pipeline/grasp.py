@@ -29,7 +29,7 @@ import numpy as np
 from bottlefarm.assets import constants as C
 from bottlefarm.assets import ids as I
 from bottlefarm.assets import robot
-from bottlefarm.mjx_env.cpu import wrist_force_world
+from bottlefarm.mjx_env.cpu import hold_force_z
 from bottlefarm.pipeline import ik, kinematics
 
 
@@ -177,16 +177,13 @@ def place_pre_unscrew(model: mujoco.MjModel, data: mujoco.MjData, head_tilt_rad:
 
 
 def calibrate_k_b(model: mujoco.MjModel, data: mujoco.MjData, cfg: GraspConfig = GraspConfig()) -> float:
-    """Eq. 2's K_b: hold the pose and average the right wrist's world-z force (fingers open).
+    """Eq. 2's K_b: hold the pose and average the right wrist's world-z force (fingers open),
+    `mjx_env.cpu.hold_force_z` over `cfg.k_b_settle_s` then `cfg.k_b_average_s`.
 
     Call with nothing in the right gripper: the paper's reading of the end effector 'exposed
     just to gravity'.
     """
-    ids = I.scene_ids(model)
-    _hold(model, data, cfg.k_b_settle_s)
-    readings = []
-    _hold(model, data, cfg.k_b_average_s, lambda: readings.append(wrist_force_world(data, ids.right)[2]))
-    return float(np.mean(readings))
+    return hold_force_z(model, data, cfg.k_b_settle_s, cfg.k_b_average_s)
 
 
 def check_bottle_follows(model: mujoco.MjModel, data: mujoco.MjData, cfg: GraspConfig = GraspConfig()) -> float:

@@ -69,7 +69,7 @@ def test_realism_draws_and_hooks():
 
 
 def test_realism_and_pipeline_import_no_jax():
-    code = ("import sys, evaluation.realism, pipeline.unscrew; "
+    code = ("import sys, bottlefarm.evaluation.realism, bottlefarm.pipeline.unscrew; "
             "bad = [m for m in ('jax', 'flax', 'brax') if m in sys.modules]; assert not bad, bad")
     subprocess.run([sys.executable, "-c", code], cwd=REPO, check=True)
 
@@ -152,7 +152,8 @@ def test_grid_covers_every_cell_and_writes_heatmaps(opening, thread_env, tmp_pat
                               batched=_batched(thread_env))
     assert (tmp_path / "robustness.png").stat().st_size > 10_000
     saved = json.loads((tmp_path / "robustness.json").read_text())
-    assert saved["pitches_mm_per_turn"] == P and saved["frictions_nm"] == F and set(saved["policies"]) == {"zip", "checkpoint"}
+    assert saved["pitches_mm_per_turn"] == P and saved["frictions_nm"] == F
+    assert set(saved["policies"]) == {"zip", "checkpoint"}
     for r in saved["policies"].values():
         rate = np.array(r["success_rate"])
         assert rate.shape == (2, 2) and np.isfinite(rate).all()

@@ -43,7 +43,9 @@ def test_cpu_side_imports_no_jax():
     import subprocess
     import sys
 
-    code = ("import sys, mjx_env, mjx_env.task, mjx_env.cpu, mjx_env.gym_env, assets.scenes, pipeline.kinematics; "
+    code = ("import sys; from bottlefarm import mjx_env; "
+            "import bottlefarm.mjx_env.task, bottlefarm.mjx_env.cpu, bottlefarm.mjx_env.gym_env, "
+            "bottlefarm.assets.scenes, bottlefarm.pipeline.kinematics, bottlefarm.pipeline.grasp; "
             "mjx_env.make_gym('unscrew_thread').reset(seed=0); "
             "bad = [m for m in ('jax', 'flax', 'brax') if m in sys.modules]; assert not bad, bad")
     subprocess.run([sys.executable, "-c", code], check=True)
