@@ -160,6 +160,14 @@ def main(config: str = "configs/paper.yaml", sets: Sequence[str] = (), runs: int
     if results_out is not None:
         sets.append(f"out={results_out}")
     cfg = load_sweep(config, sets)  # fails on a bad config before any compile
+    from bottlefarm.train import distributed
+
+    if distributed.initialize() > 1:  # every process times its share; process 0 reports
+        import jax
+
+        sb3 = sb3 and jax.process_index() == 0
+        if jax.process_index() > 0:
+            out = None
     procs = sb3_procs or os.cpu_count() or 1
     print(f"farm: {cfg.n_runs} runs x {cfg.total_timesteps} steps of {cfg.env}", flush=True)
     farm = train_farm(cfg) if results_out is not None else time_farm(cfg)
@@ -170,6 +178,8 @@ def main(config: str = "configs/paper.yaml", sets: Sequence[str] = (), runs: int
         "host": platform.node(), "cpu_count": os.cpu_count(), "farm": farm,
         "study_farm_wall_s": farm["wall_s"],
     }
+    if out is None:
+        return result
     path = pathlib.Path(out)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(result, indent=2))  # kept if the SB3 part is killed

@@ -40,17 +40,20 @@ class UnscrewEnv(Env):
         mj_model.opt.iterations = self.cfg.mjx_solver_iterations
         mj_model.opt.ls_iterations = self.cfg.mjx_ls_iterations
         mj_model.opt.tolerance = self.cfg.mjx_solver_tolerance
-        self.mjx_model = mjx.put_model(mj_model)
+        # This process's own device: MJX's default, `jax.devices()[0]`, is process 0's device
+        # when several processes share a sweep (train.distributed).
+        device = jax.local_devices()[0]
+        self.mjx_model = mjx.put_model(mj_model, device=device)
         mj_data = mujoco.MjData(mj_model)
         mujoco.mj_resetDataKeyframe(mj_model, mj_data, mj_model.key("pre_unscrew").id)
         self._qpos0 = jnp.asarray(mj_data.qpos, jnp.float32)
-        self._data0 = mjx.make_data(mj_model)
+        self._data0 = mjx.make_data(mj_model, device=device)
         # The reset pose's kinematics, once on the CPU (pitch and friction do not enter them):
         # without jitter a reset then traces no kinematics, which the init and every chunk's
         # auto-reset would otherwise compile (MJX's kinematics agree within 1e-6, checked).
         mj_data.ctrl[:] = mj_data.qpos[np.asarray(self.ids.actuated_qpos)]
         mujoco.mj_kinematics(mj_model, mj_data)
-        self._reset_data = mjx.put_data(mj_model, mj_data)
+        self._reset_data = mjx.put_data(mj_model, mj_data, device=device)
         a_l, a_r = self.ids.left, self.ids.right
         self._arm_qpos = jnp.stack([jnp.asarray(a_l.qpos), jnp.asarray(a_r.qpos)])  # [2, 7]
         self._arm_dof = np.stack([a_l.dof, a_r.dof])

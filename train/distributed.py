@@ -19,6 +19,8 @@ from __future__ import annotations
 import os
 from collections.abc import Mapping
 
+from bottlefarm.errors import UserError
+
 ENV_VARS = ("JAX_COORDINATOR_ADDRESS", "JAX_NUM_PROCESSES", "JAX_PROCESS_ID")
 HEARTBEAT_TIMEOUT_S = 30
 """A process silent this long is declared dead by the coordinator (JAX's default is 100 s)."""
@@ -26,7 +28,7 @@ SHUTDOWN_TIMEOUT_S = 30
 """How long a finishing process waits for the others at JAX's shutdown barrier."""
 
 
-class DistributedError(RuntimeError):
+class DistributedError(UserError, RuntimeError):
     """The multi-process settings are wrong, or the processes disagree."""
 
 

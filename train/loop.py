@@ -113,37 +113,98 @@ def _failed_at(failed_before, failed_now, losses, first_update):
     return at
 
 
+def _decide(cfg: SweepConfig, resume: bool) -> tuple[str, dict[str, Any] | None]:
+    """Process 0's verdict on the output folder, shared with every process: ('train', None),
+    or ('finished', status) for a resume of a finished sweep; raises ResumeError on every process
+    when process 0 refuses the folder. Only process 0 reads or creates it."""
+    verdict, status, error = "train", None, None
+    if jax.process_index() == 0:
+        try:
+            out = _check_out_dir(cfg, resume)
+            status_path = out / "status.json"
+            if resume and status_path.exists():
+                status = json.loads(status_path.read_text())
+                _check_process_count(status, status_path)
+                if status.get("updates_done", 0) >= cfg.n_updates:
+                    verdict = "finished"
+        except ResumeError as e:
+            error = e
+    if jax.process_count() > 1:
+        from jax.experimental import multihost_utils
+
+        code = {"train": 0, "finished": 1, "error": 2}["error" if error else verdict]
+        code = int(multihost_utils.broadcast_one_to_all(np.int32(code)))
+        if code == 2 and error is None:
+            error = ResumeError(f"process 0 refused {cfg.out_dir} (its message says why)")
+        verdict = "finished" if code == 1 else verdict
+    if error is not None:
+        raise error
+    return verdict, status
+
+
+def _check_process_count(status: dict[str, Any], path: pathlib.Path) -> None:
+    """A resume needs the processes and devices the sweep was trained on (the runs' slots and
+    their shards follow from them)."""
+    want = (status.get("processes", 1), status.get("devices"))
+    have = (jax.process_count(), jax.device_count())
+    if want[0] != have[0] or want[1] not in (None, have[1]):
+        raise ResumeError(
+            f"--resume: {path} was trained by {want[0]} processes with {want[1]} devices, this is "
+            f"{have[0]} processes with {have[1]}; resume with the same: start {want[0]} processes "
+            f"with JAX_NUM_PROCESSES={want[0]} (see train/distributed.py) on as many devices")
+
+
+def _load_state(farm, path: pathlib.Path, n_runs: int):
+    """state.npz read by process 0 and sent to every process (no shared folder needed)."""
+    shapes = farm.state_shapes()
+    if jax.process_count() == 1:
+        return R.load_state(path, shapes)
+    from jax.experimental import multihost_utils
+
+    if jax.process_index() == 0:
+        host_state, saved = R.load_state(path, shapes)
+    else:
+        host_state = jax.tree_util.tree_map(lambda x: np.zeros(x.shape, x.dtype), shapes)
+        saved = {"updates_done": np.int64(0), "failed": np.zeros(n_runs, bool),
+                 "failed_at": np.zeros(n_runs, np.int64), "best_reward": np.zeros(n_runs)}
+    saved = {k: np.asarray(v) for k, v in saved.items()}
+    return jax.tree_util.tree_map(np.asarray, multihost_utils.broadcast_one_to_all((host_state, saved)))
+
+
 def run_sweep(cfg: SweepConfig, *, resume: bool = False, env: Any = None, show_progress: bool = True,
               max_chunks: int | None = None) -> dict[str, Any]:
     """Train (or continue) the sweep; returns the final status dict (also in status.json).
 
     `env` replaces `mjx_env.make(cfg.env, ...)` (tests pass a toy env); `max_chunks` stops after
-    that many chunks of this call, as a kill between chunks would.
+    that many chunks of this call, as a kill between chunks would. With several processes
+    (`train.distributed`) every process calls it alike; only process 0 reads and writes the
+    folder.
     """
-    out = _check_out_dir(cfg, resume)
+    out = cfg.out_dir
     t_start = time.perf_counter()
-    status_path = out / "status.json"
-    if resume and status_path.exists():
-        status = json.loads(status_path.read_text())
-        if status.get("updates_done", 0) >= cfg.n_updates:
-            print(f"{out}: the sweep is already finished ({status['updates_done']} of "
-                  f"{cfg.n_updates} updates); nothing to train", file=sys.stderr)
-            return {**status, "this_call": {"compile_s": 0.0, "train_s": 0.0, "wall_s": 0.0,
-                                            "env_steps": 0, "env_steps_per_s": None}}
+    verdict, status = _decide(cfg, resume)
+    if verdict == "finished":
+        if status is None:
+            return {}
+        print(f"{out}: the sweep is already finished ({status['updates_done']} of "
+              f"{cfg.n_updates} updates); nothing to train", file=sys.stderr)
+        return {**status, "this_call": {"compile_s": 0.0, "train_s": 0.0, "wall_s": 0.0,
+                                        "env_steps": 0, "env_steps_per_s": None}}
+    from bottlefarm.train import distributed
     from bottlefarm.train import farm as F  # JAX and the env only after the config and folder checks
 
     farm = F.build_farm(cfg, env=env)
     writer = F.is_writer()
     if resume:
         try:
-            host_state, saved = R.load_state(out / "state.npz", farm.state_shapes())
+            host_state, saved = _load_state(farm, out / "state.npz", cfg.n_runs)
         except ValueError as e:  # arrays of another env or PPO shape
             raise ResumeError(f"--resume: {e}; train this config into a new folder (--out)") from None
         state = farm.shard(host_state)
         failed = farm.shard(np.pad(saved["failed"], (0, farm.n_slots - cfg.n_runs), mode="edge"))
         progress = {k: np.array(v) for k, v in saved.items()}
-        R.truncate_metrics(out / "metrics.csv", int(progress["updates_done"]))
         if writer:
+            R.truncate_metrics(out / "metrics.csv", int(progress["updates_done"]))
             tb_log.rebuild(out, int(progress["updates_done"]))
     else:
         if writer:
@@ -166,6 +227,7 @@ def run_sweep(cfg: SweepConfig, *, resume: bool = False, env: Any = None, show_p
         bar = tqdm(total=total_steps, initial=done_updates * spu * cfg.n_runs, unit="step",
                    unit_scale=True, desc=cfg.name, dynamic_ncols=True)
     compile_s, train_s, steps_this_call, chunks = 0.0, 0.0, 0, 0
+    status = {}
     try:
         while done_updates < cfg.n_updates and (max_chunks is None or chunks < max_chunks):
             n = cfg.chunk_sizes(done_updates)[0]
@@ -173,7 +235,9 @@ def run_sweep(cfg: SweepConfig, *, resume: bool = False, env: Any = None, show_p
             t0 = time.perf_counter()
             failed_before = progress["failed_at"]
             state, failed, metrics = farm.chunk(state, failed, n)
+            # Gathers from every process (collectives: every process takes part, writer or not).
             metrics, failed_host, params = F.to_host((metrics, failed, state.params), cfg.n_runs)
+            host_state = farm.host_state(state)
             train_s += time.perf_counter() - t0
             progress["failed_at"] = _failed_at(failed_before, failed_host,
                                                metrics["train/loss"], done_updates)
@@ -182,25 +246,32 @@ def run_sweep(cfg: SweepConfig, *, resume: bool = False, env: Any = None, show_p
             progress["updates_done"] = np.int64(done_updates)
             steps_this_call += n * spu * cfg.n_runs
             chunks += 1
+            status = _status(cfg, progress, metrics, compile_s, train_s, steps_this_call,
+                             time.perf_counter() - t_start)
             if writer:
                 rows = list(R.metric_rows(metrics, first_update, progress["failed_at"]))
                 R.append_metrics(out / "metrics.csv", rows)
                 tb_log.write_rows(out / "tb", rows)
                 _write_checkpoints(cfg, farm, params, progress, metrics[REWARD_KEY][:, -1],
                                    hparams)
-                R.save_state(out / "state.npz", farm.host_state(state), progress)
-                status = _status(cfg, progress, metrics, compile_s, train_s, steps_this_call,
-                                 time.perf_counter() - t_start)
+                R.save_state(out / "state.npz", host_state, progress)
                 R.atomic_write_json(out / "status.json", status)
             if bar is not None:
                 reward = metrics[REWARD_KEY][~failed_host, -1]
                 bar.set_postfix(ep_rew_mean=f"{np.nanmean(reward):.1f}" if reward.size else "-",
                                 failed=int(failed_host.sum()))
                 bar.update(n * spu * cfg.n_runs)
+    except Exception as e:
+        lost = distributed.lost_peer(e)
+        if lost is not None:
+            raise lost from e
+        raise
     finally:
         if bar is not None:
             bar.close()
-    return json.loads(status_path.read_text()) if status_path.exists() else {}
+    if writer and not status and (out / "status.json").exists():
+        status = json.loads((out / "status.json").read_text())  # max_chunks=0
+    return status
 
 
 def _status(cfg, progress, metrics, compile_s, train_s, steps, wall_s) -> dict[str, Any]:
@@ -216,6 +287,8 @@ def _status(cfg, progress, metrics, compile_s, train_s, steps, wall_s) -> dict[s
         "failed_at_update": {str(r): int(progress["failed_at"][r]) for r in failed_runs},
         "ep_rew_mean_last": [None if not np.isfinite(v) or r in failed_runs else float(v)
                              for r, v in enumerate(final)],
+        "processes": jax.process_count(),
+        "devices": jax.device_count(),
         "this_call": {"compile_s": compile_s, "train_s": train_s, "wall_s": wall_s,
                       "env_steps": steps,
                       "env_steps_per_s": steps / train_s if train_s > 0 else None},

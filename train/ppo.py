@@ -209,6 +209,7 @@ def make_train(cfg: PPOConfig, env: Env, step_envs: Any = None) -> PPOTrain:
         )
         metrics = {
             "time/total_timesteps": state.env_steps,
+            "time/episodes": stats.n_finished,  # SB3's name: episodes finished so far
             **rollout.window_means(stats, has_success="success" in env_state.info),
         }
         return state, Rollout(data=data, key=k_learn), metrics

@@ -1,0 +1,160 @@
+"""Two local processes train one sweep through `jax.distributed` (gloo collectives on the CPU),
+as two hosts of a cluster would: the same results as one process, files only from process 0,
+a resume with another process count refused, and a killed process ending the other."""
+
+import csv
+import os
+import pathlib
+import re
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from bottlefarm.train import distributed, results
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+SWEEP = ["--config", str(ROOT / "configs/quick.yaml"), "--set", "n_runs=4", "--no-progress"]
+CLI = "import sys; from bottlefarm.cli import main; sys.exit(main(sys.argv[1:]))"
+LOST_PEER_BOUND_S = 90  # the heartbeat (30 s) bounds it; a closed connection ends it at once
+
+
+def _port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _train(cwd: pathlib.Path, args: list[str], cache: pathlib.Path, process: tuple | None = None):
+    """`bottlefarm train` in `cwd` (its --out relative to it); `process` = (port, n, i)."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("JAX_", "SLURM_", "OMPI_"))}
+    env.update(JAX_PLATFORMS="cpu", BOTTLEFARM_JAX_CACHE=str(cache), PYTHONUNBUFFERED="1")
+    if process is not None:
+        port, n, i = process
+        env.update(JAX_COORDINATOR_ADDRESS=f"127.0.0.1:{port}", JAX_NUM_PROCESSES=str(n),
+                   JAX_PROCESS_ID=str(i))
+    cwd.mkdir(parents=True, exist_ok=True)
+    return subprocess.Popen([sys.executable, "-c", CLI, "train", *SWEEP, *args], cwd=cwd, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _finish(procs, timeout=900):
+    outs = [p.communicate(timeout=timeout) for p in procs]
+    return [(p.returncode, out, err) for p, (out, err) in zip(procs, outs, strict=True)]
+
+
+def _files(folder: pathlib.Path) -> list[str]:
+    """Files under `folder`, TensorBoard's write time and host taken out of event file names."""
+    names = (str(p.relative_to(folder)) for p in folder.rglob("*") if p.is_file())
+    return sorted(re.sub(r"tfevents\.\d+\.[^/]*?\.updates", "tfevents.updates", n) for n in names)
+
+
+@pytest.fixture(scope="module")
+def sweeps(tmp_path_factory):
+    """The same 4-run sweep on one process and on two (each process its own working folder)."""
+    base = tmp_path_factory.mktemp("distributed")
+    cache = base / "cache"
+    args = ["--set", "total_timesteps=4096", "--out", "results/s"]
+    port = _port()
+    procs = [_train(base / "one", args, cache),
+             _train(base / "p0", args, cache, (port, 2, 0)),
+             _train(base / "p1", args, cache, (port, 2, 1))]
+    done = _finish(procs)
+    for rc, _, err in done:
+        assert rc == 0, err[-3000:]
+    return base, done
+
+
+def _metrics(path: pathlib.Path):
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    return rows
+
+
+def test_two_processes_train_the_one_process_sweep(sweeps):
+    base, _ = sweeps
+    one, two = _metrics(base / "one/results/s/metrics.csv"), _metrics(base / "p0/results/s/metrics.csv")
+    assert len(one) == len(two) > 0 and one[0].keys() == two[0].keys()
+    for a, b in zip(one, two, strict=True):
+        for key in a:
+            x, y = float(a[key] or "nan"), float(b[key] or "nan")
+            # float32 rounding: per-device batches of another size (as tests/test_farm_sharding.py)
+            assert (np.isnan(x) and np.isnan(y)) or np.isclose(x, y, rtol=1e-4, atol=1e-5), (key, a, b)
+    for run in range(4):
+        p1, _ = results.load_run_checkpoint(base / f"one/results/s/checkpoints/run_{run:03d}")
+        p2, _ = results.load_run_checkpoint(base / f"p0/results/s/checkpoints/run_{run:03d}")
+        p1, p2 = results.flat_params(p1), results.flat_params(p2)
+        assert p1.keys() == p2.keys()
+        for k, v in p1.items():
+            np.testing.assert_allclose(p2[k], v, rtol=1e-4, atol=1e-5, err_msg=k)
+
+
+def test_only_process_zero_writes(sweeps):
+    base, _ = sweeps
+    assert _files(base / "p1") == []
+    assert _files(base / "p0") == _files(base / "one")
+
+
+def test_resume_with_another_process_count_is_refused(sweeps):
+    base, _ = sweeps
+    def stamps():
+        return {p: p.stat().st_mtime_ns for p in (base / "p0").rglob("*") if p.is_file()}
+
+    before = stamps()
+    proc = _train(base / "p0", ["--set", "total_timesteps=4096", "--out", "results/s", "--resume"],
+                  base / "cache")
+    [(rc, _, err)] = _finish([proc], timeout=300)
+    assert rc == 2 and "Traceback" not in err, err[-3000:]
+    assert "2 processes" in err and "JAX_NUM_PROCESSES=2" in err, err
+    assert stamps() == before
+
+
+def test_a_killed_process_ends_the_other(tmp_path):
+    port = _port()
+    args = ["--set", "total_timesteps=400000", "--out", "results/s"]
+    p0 = _train(tmp_path / "p0", args, tmp_path / "cache", (port, 2, 0))
+    p1 = _train(tmp_path / "p1", args, tmp_path / "cache", (port, 2, 1))
+    try:
+        deadline = time.monotonic() + 600
+        while not (tmp_path / "p0/results/s/status.json").exists():  # a chunk has finished
+            assert p0.poll() is None and p1.poll() is None, (p0.stderr.read(), p1.stderr.read())
+            assert time.monotonic() < deadline, "no chunk finished in 600 s"
+            time.sleep(0.5)
+        p1.send_signal(signal.SIGKILL)
+        t0 = time.monotonic()
+        _, err = p0.communicate(timeout=LOST_PEER_BOUND_S)
+        took = time.monotonic() - t0
+    finally:
+        for p in (p0, p1):
+            if p.poll() is None:
+                p.kill()
+    assert p0.returncode == 2, (p0.returncode, err[-3000:])
+    assert "another process of the sweep died" in err and "--resume" in err, err[-3000:]
+    assert took < LOST_PEER_BOUND_S
+
+
+@pytest.mark.parametrize("env, message", [
+    ({"JAX_COORDINATOR_ADDRESS": "127.0.0.1:1234"}, "JAX_NUM_PROCESSES, JAX_PROCESS_ID not"),
+    ({"JAX_COORDINATOR_ADDRESS": "localhost", "JAX_NUM_PROCESSES": "2", "JAX_PROCESS_ID": "0"}, "HOST:PORT"),
+    ({"JAX_COORDINATOR_ADDRESS": "h:1", "JAX_NUM_PROCESSES": "two", "JAX_PROCESS_ID": "0"}, "an integer"),
+    ({"JAX_COORDINATOR_ADDRESS": "h:1", "JAX_NUM_PROCESSES": "2", "JAX_PROCESS_ID": "2"}, "0 <= ID < N"),
+])
+def test_bad_settings_are_named(env, message):
+    with pytest.raises(distributed.DistributedError, match=message):
+        distributed.settings_from_env(env)
+
+
+def test_settings_and_cluster_detection():
+    assert distributed.settings_from_env({}) is None
+    env = {"JAX_COORDINATOR_ADDRESS": "10.0.0.1:1234", "JAX_NUM_PROCESSES": "4", "JAX_PROCESS_ID": "3"}
+    assert distributed.settings_from_env(env) == {
+        "coordinator_address": "10.0.0.1:1234", "num_processes": 4, "process_id": 3}
+    assert distributed.cluster_detected({"SLURM_NTASKS": "2"})
+    assert not distributed.cluster_detected({"SLURM_NTASKS": "1"})
+    assert distributed.cluster_detected({"OMPI_COMM_WORLD_SIZE": "8"})
+    assert not distributed.cluster_detected({})
+    assert distributed.initialize({}) == 1  # one process: JAX's runtime is not started
