@@ -24,11 +24,15 @@
 #                         (XLA_FLAGS=--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL)
 #   profile_chunk         scripts/gpu/profile_chunk.py configs/paper.yaml: compile and run time
 #                         of the update's pieces
+#   study_paper           the DR study trained with every result written (bench farm --results-out),
+#                         cold, no SB3; its metrics, config, status and checkpoints packed into
+#                         $OUT/study_paper_CARD.tgz (the data of Fig. 10 and of `compare`)
+#   study_no_dr           the same for configs/paper_no_dr.yaml (the paper's setting, no DR)
 # A row's time limit is ROW_S seconds if set (e.g. farm_paper_S=300), else the default below.
 set -o pipefail
 cd "$(dirname "$0")/../.." || exit 1
 ALL="env farm_paper farm_paper_repeat farm_paper_warm farm_kinematic farm_no_dr farm_paper_autotune0
-farm_paper_par16 farm_paper_cmdbuf profile_chunk"
+farm_paper_par16 farm_paper_cmdbuf profile_chunk study_paper study_no_dr"
 [ $# -eq 0 ] && { sed -n '2,/^set -o/p' "$0" | sed '$d'; exit 2; }
 [ "$1" = all ] && set -- $ALL
 for row in "$@"; do
@@ -69,6 +73,14 @@ farm() {
     --out "$OUT/${row}_$CARD.json" "${FARM_SETS[@]}" "$@" 2>&1 \
     | nowarp | tr '\r' '\n' | grep -v "^ *[0-9]*%\|it/s" | tail -8
 }
+# study ROW SECONDS CONFIG: a cold `bench farm --results-out` (the study trained and written), then
+# the folder without its resume state packed into $OUT/ROW_CARD.tgz.
+study() {
+  local row=$1 s=$2 config=$3 dir="$OUT/$1"
+  rm -rf "$dir"; cold "$row"
+  farm "$row" "$s" "$config" --no-sb3 --results-out "$dir" || return
+  tar -C "$OUT" --exclude state.npz -czf "$OUT/${row}_$CARD.tgz" "$row" && rm -rf "$dir"
+}
 flagged() {  # flagged ROW FLAGS: the DR study cold with XLA_FLAGS
   if ! xla_ok "$2"; then echo "$1: this jaxlib does not accept XLA_FLAGS=$2; skipped"; return 1; fi
   cold "$1"; XLA_FLAGS="$2" farm "$1" "$(limit "$1" 150)" paper --no-sb3
@@ -97,6 +109,8 @@ for row in "$@"; do
       export BOTTLEFARM_JAX_CACHE=off
       timeout "$(limit profile_chunk 200)" python3 scripts/gpu/profile_chunk.py configs/paper.yaml \
         "$OUT/profile_chunk_$CARD.json" "${SETS[@]}" 2>&1 | nowarp ;;
+    study_paper) study study_paper "$(limit study_paper 240)" paper ;;
+    study_no_dr) study study_no_dr "$(limit study_no_dr 200)" paper_no_dr ;;
   esac
   rc=$?
   if [ $rc -ne 0 ]; then echo "$row: failed (exit $rc; 124 = over its time limit)"; status=1; fi
