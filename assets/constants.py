@@ -108,8 +108,8 @@ PRE_UNSCREW_POSE = {
     TORSO_JOINT: 0.25,
     HEAD_JOINTS[0]: 0.0,
     HEAD_JOINTS[1]: -0.6,
-    **dict(zip(ARM_JOINTS["left"], (0.8640, 0.1459, 1.7200, 1.7928, 1.6137, -0.4763, -0.2456))),
-    **dict(zip(ARM_JOINTS["right"], (1.3723, -0.9421, 1.9697, 1.4827, 0.9900, -1.4137, -0.5767))),
+    **dict(zip(ARM_JOINTS["left"], (0.8640, 0.1459, 1.7200, 1.7928, 1.6137, -0.4763, -0.2456), strict=True)),
+    **dict(zip(ARM_JOINTS["right"], (1.3723, -0.9421, 1.9697, 1.4827, 0.9900, -1.4137, -0.5767), strict=True)),
 }
 # Finger closure (each finger's travel) holding the bottle body and the cap.
 FINGER_CLOSED_ON = {"left": FINGER_TRAVEL_M - BOTTLE_RADIUS_M, "right": FINGER_TRAVEL_M - CAP_RADIUS_M}

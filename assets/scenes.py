@@ -31,8 +31,8 @@ HOME_POSE = {
     C.TORSO_JOINT: 0.25,
     C.HEAD_JOINTS[0]: 0.0,
     C.HEAD_JOINTS[1]: -0.75,
-    **dict(zip(C.ARM_JOINTS["left"], (-1.1, 1.47, 2.71, 1.71, -1.57, 1.37, 0.0))),
-    **dict(zip(C.ARM_JOINTS["right"], (-1.1, 1.47, 2.71, 1.71, -1.57, 1.37, 0.0))),
+    **dict(zip(C.ARM_JOINTS["left"], (-1.1, 1.47, 2.71, 1.71, -1.57, 1.37, 0.0), strict=True)),
+    **dict(zip(C.ARM_JOINTS["right"], (-1.1, 1.47, 2.71, 1.71, -1.57, 1.37, 0.0), strict=True)),
 }
 
 BOTTLE_RGBA = (0.55, 0.8, 0.95, 1.0)  # clear-blue PET body
@@ -225,7 +225,7 @@ def full_task_spec(bottle_xy: tuple[float, float] = C.FULL_TASK_BOTTLE_XY_M,
     return spec
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def load(name: str, lean: bool = False, fuse_static: bool = False) -> mujoco.MjModel:
     """Compiled scene by name (cached; do not mutate the returned model, copy it).
 

@@ -61,7 +61,7 @@ def _mesh_cache() -> pathlib.Path:
     return pathlib.Path(base) / "bottlefarm" / "meshes"
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def dae_to_stl(dae: str) -> str | None:
     """STL copy of a COLLADA mesh (same frame and units), or None if assimp is unavailable."""
     src = pathlib.Path(dae)
@@ -151,7 +151,7 @@ def _gripper_xml(side: str) -> list[ET.Element]:
     return out
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def tiago_urdf_string(with_mujoco_tag: bool = True, convert_dae: bool = True) -> str:
     """The mended, reduced TIAGo++ URDF as a string.
 

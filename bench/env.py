@@ -53,9 +53,9 @@ def main(env_name: str = "unscrew_thread", batch_sizes=(1024, 4096, 16384, 32768
         moved = step(state, action).pipeline_state
         d_ctrl = moved.ctrl - state.pipeline_state.ctrl
 
-        def physics(d, d_ctrl):
+        def physics(d, d_ctrl, m=model):  # this batch size's model (the loop's current one)
             d = d.replace(ctrl=d.ctrl + d_ctrl)
-            return jax.lax.fori_loop(0, n_sub, lambda _, dd: mjx.step(model, dd), d)
+            return jax.lax.fori_loop(0, n_sub, lambda _, dd: mjx.step(m, dd), d)
 
         bare = jax.jit(jax.vmap(physics))
         bare_compile, bare_dt = _time(bare, (state.pipeline_state, d_ctrl), n_steps)

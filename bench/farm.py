@@ -131,7 +131,7 @@ def time_sb3(cfg: SweepConfig, steps: int, procs: int) -> dict[str, Any]:
     for label, n in (("alone", 1), ("parallel", procs)):
         with cf.ProcessPoolExecutor(max_workers=n, mp_context=ctx) as pool:
             t0 = time.perf_counter()
-            runs = list(pool.map(_sb3_worker, *zip(*[(*args, seed) for seed in range(n)])))
+            runs = list(pool.map(_sb3_worker, *zip(*[(*args, seed) for seed in range(n)], strict=True)))
             wall = time.perf_counter() - t0  # includes process start and imports
         total = sum(r["env_steps"] for r in runs)
         learn_wall = max(r["wall_s"] for r in runs)

@@ -1,10 +1,11 @@
 """Robustness of one or several policies across thread pitch x cap friction, in MJX `unscrew_thread`.
 
 A grid that extends beyond the training ranges (pitch 1.5-4.5 mm/turn x friction 0.05-1.0 N*m;
-configs/paper.yaml trains on 2.0-3.5 mm/turn x 0.1-0.6 N*m), `episodes` episodes per cell. All cells x episodes run as one batch of worlds through one jitted, vmapped
-step (one compile for every cell and every policy: the params are an argument): after `reset`,
-each world's `state.info["pitch"]` / `["friction"]` are overwritten with its cell's values, which
-the env's `world_model(params)` reads in every `step` (reset's kinematics do not depend on them).
+configs/paper.yaml trains on 2.0-3.5 mm/turn x 0.1-0.6 N*m), `episodes` episodes per cell. All
+cells x episodes run as one batch of worlds through one jitted, vmapped step (one compile for every
+cell and every policy: the params are an argument): after `reset`, each world's
+`state.info["pitch"]` / `["friction"]` are overwritten with its cell's values, which the env's
+`world_model(params)` reads in every `step` (reset's kinematics do not depend on them).
 
 A deterministic policy in a noiseless world repeats one episode, so the grid env adds a little
 observation noise by default (`DEFAULT_ENV_OVERRIDES`) and the episodes of a cell differ.
@@ -114,9 +115,10 @@ def real_grid_episodes(sb3_model, pitch_m_per_rad: np.ndarray, friction_nm: np.n
     from bottlefarm.evaluation.realism import RealismConfig
 
     succ, steps, draws = np.zeros(len(pitch_m_per_rad), bool), np.zeros(len(pitch_m_per_rad), int), []
-    for i, (p, f) in enumerate(zip(pitch_m_per_rad, friction_nm)):
+    for i, (p, f) in enumerate(zip(pitch_m_per_rad, friction_nm, strict=True)):
         p_mm = float(p) / MM_PER_TURN_TO_M_PER_RAD
-        realism = dc.replace(RealismConfig(), pitch_ranges_mm_per_turn=((p_mm, p_mm),), friction_range_nm=(float(f), float(f)))
+        realism = dc.replace(RealismConfig(), pitch_ranges_mm_per_turn=((p_mm, p_mm),),
+                             friction_range_nm=(float(f), float(f)))
         curves, records = gap.real_curves(sb3_model, 1, realism, seed + i)
         draws.append(records[0]["realism_draws"])
         hit = curves.steps_to_goal(tol_rad)[0]
@@ -233,7 +235,8 @@ def run_grid(policies_by_label: Mapping[str, str | pathlib.Path | policies.Loade
     P = np.asarray(dp if pitches is None else pitches, float)
     F = np.asarray(df if frictions is None else frictions, float)
     if P.ndim != 1 or F.ndim != 1 or (P <= 0).any() or (F < 0).any():
-        raise ValueError(f"grid pitches {P.tolist()} (mm/turn, > 0) and frictions {F.tolist()} (N*m, >= 0): need 1-D lists")
+        raise ValueError(f"grid pitches {P.tolist()} (mm/turn, > 0) and frictions {F.tolist()} (N*m, >= 0): "
+                         f"need 1-D lists")
     pitch, fric, cell = world_table(P, F, episodes)
     loaded = {label: src if isinstance(src, policies.LoadedPolicy) else policies.load_policy(src)
               for label, src in policies_by_label.items()}  # fail on a bad path before the compile
@@ -332,7 +335,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (CheckpointError, ValueError) as e:
         print(f"bottlefarm gap --grid: {e}", file=sys.stderr)
         return 2
-    print(json.dumps({k: {"overall_success_rate": v["overall_success_rate"]} for k, v in res["policies"].items()}, indent=2))
+    rates = {k: {"overall_success_rate": v["overall_success_rate"]} for k, v in res["policies"].items()}
+    print(json.dumps(rates, indent=2))
     print(f"wrote {pathlib.Path(args.out) / res['png']}, {pathlib.Path(args.out) / res['json']}")
     return 0
 

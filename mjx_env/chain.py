@@ -112,9 +112,9 @@ class ArmChains:
     """[2, 3] the site's position there."""
 
     @classmethod
-    def from_model(cls, model: mujoco.MjModel, arm_joints, sites) -> "ArmChains":
+    def from_model(cls, model: mujoco.MjModel, arm_joints, sites) -> ArmChains:
         """From `model`'s constants: `arm_joints` [2, 7] joint ids base first, `sites` [2]."""
-        arms = [_arm_constants(model, np.asarray(j), int(s)) for j, s in zip(arm_joints, sites)]
+        arms = [_arm_constants(model, np.asarray(j), int(s)) for j, s in zip(arm_joints, sites, strict=True)]
         return cls(**{k: jnp.asarray(np.stack([a[k] for a in arms]), jnp.float32) for k in arms[0]})
 
     def fk(self, q: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:

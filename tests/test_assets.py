@@ -106,13 +106,14 @@ def test_lean_task_scene_keeps_the_fig9_kinematics(name):
         mujoco.mj_resetDataKeyframe(m, d, m.key("pre_unscrew").id)
         mujoco.mj_forward(m, d)
         poses.append([(d.body(C.GRASP_FRAME[s]).xpos.copy(), d.body(C.GRASP_FRAME[s]).xmat.copy()) for s in C.SIDES])
-    for (p_f, R_f), (p_l, R_l) in zip(*poses):
+    for (p_f, R_f), (p_l, R_l) in zip(*poses, strict=True):
         assert np.allclose(p_f, p_l, atol=1e-9) and np.allclose(R_f, R_l, atol=1e-9)
     names = {lean.joint(i).name for i in range(lean.njnt)}
     assert not names & set(C.IDLE_TASK_JOINTS) and set(C.ARM_JOINTS["left"]) <= names
     assert lean.nv == full.nv - len(C.IDLE_TASK_JOINTS) and lean.nu == 14
     robot_dofs = [lean.jnt_dofadr[i] for i in range(lean.njnt) if lean.joint(i).name in set(C.ARM_JOINTS["left"])]
-    assert np.all(lean.dof_frictionloss[robot_dofs] == 0) and not lean.jnt_limited[lean.joint(C.ARM_JOINTS["left"][0]).id]
+    assert np.all(lean.dof_frictionloss[robot_dofs] == 0)
+    assert not lean.jnt_limited[lean.joint(C.ARM_JOINTS["left"][0]).id]
     with pytest.raises(ValueError, match="lean"):
         scenes.load("full_task", lean=True)
 

@@ -108,7 +108,7 @@ def test_brax_training_wrappers_autoreset(kin_env):
     reset, step = jax.jit(env.reset), jax.jit(env.step)
     s = reset(jax.random.split(jax.random.PRNGKey(0), 3))
     obs0 = np.asarray(s.obs)
-    for t in range(5):
+    for _ in range(5):
         s = step(s, jnp.full((3, 2), 0.5))
     assert np.all(np.asarray(s.done) == 1) and np.all(np.asarray(s.info["truncation"]) == 1)
     np.testing.assert_allclose(np.asarray(s.obs), obs0, atol=1e-5)  # auto-reset to the start pose
@@ -158,7 +158,7 @@ def test_arm_chains_match_mjx_kinematics_and_jac(fixture, request):
     for _ in range(5):
         ref, ours = both(jnp.asarray(rng.uniform(low, high), jnp.float32))
         assert np.abs(np.asarray(ref[2])).max() > 0.1
-        for name, a, b in zip(("rotation", "position", "jacobian"), ours, ref):
+        for name, a, b in zip(("rotation", "position", "jacobian"), ours, ref, strict=True):
             np.testing.assert_allclose(a, b, atol=2e-6, err_msg=name)
 
 

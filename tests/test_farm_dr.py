@@ -14,10 +14,10 @@ import jax
 import numpy as np
 import pytest
 
-from tests.sweep_checks import assert_same_state
-from tests.toy_env import ReachEnv
 from bottlefarm.train import farm as F
 from bottlefarm.train import loop, results, sweep
+from tests.sweep_checks import assert_same_state
+from tests.toy_env import ReachEnv
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 PITCH = [[3.0e-4, 4.0e-4], [5.0e-4, 6.0e-4]]  # m/rad, run 0 and run 1
@@ -73,7 +73,7 @@ def test_reset_with_the_config_ranges_equals_reset_without(dr_farm):
     keys = jax.random.split(jax.random.PRNGKey(5), 4)
     plain = jax.jit(jax.vmap(env.reset))(keys)
     dr = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))(keys, env.dr_params())
-    for a, b in zip(jax.tree_util.tree_leaves(plain), jax.tree_util.tree_leaves(dr)):
+    for a, b in zip(jax.tree_util.tree_leaves(plain), jax.tree_util.tree_leaves(dr), strict=True):
         np.testing.assert_array_equal(a, b)
     with pytest.raises(ValueError, match="pitch_range_m_per_rad"):
         env.dr_params(pitch_range_m_per_rad=(6e-4, 5e-4))

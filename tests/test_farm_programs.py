@@ -6,9 +6,9 @@ import dataclasses
 import jax
 import numpy as np
 
-from tests.toy_env import ReachEnv
 from bottlefarm.train import farm as F
 from bottlefarm.train import ppo, sweep
+from tests.toy_env import ReachEnv
 
 
 def test_two_programs_equal_the_update_scan_and_freeze_a_diverged_run():

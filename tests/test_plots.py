@@ -17,7 +17,7 @@ def write_sweep(folder: pathlib.Path, rewards, lengths, episodes=None, failed_at
     (`episodes`: the time/episodes column, absent when None), config.yaml when `window`."""
     folder.mkdir(parents=True)
     rows = []
-    for run, (rew, length) in enumerate(zip(rewards, lengths)):
+    for run, (rew, length) in enumerate(zip(rewards, lengths, strict=True)):
         for j in range(UPDATES):
             failed = run in failed_at and j >= 2
             row = {"run": run, "update": j + 1, "env_steps": 512 * (j + 1), "failed": int(failed),

@@ -15,10 +15,10 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.buffers import RolloutBuffer
 from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.vec_env import DummyVecEnv
-from tests.toy_env import BoxSpacesEnv
 
 from bottlefarm.train import losses, networks, ppo
 from bottlefarm.train.config import PPOConfig, PPOHParams
+from tests.toy_env import BoxSpacesEnv
 
 OBS_SIZE, ACTION_SIZE = 4, 2
 ATOL = 1e-5
@@ -36,7 +36,7 @@ def random_params(seed: int) -> networks.Params:
     params = networks.init_params(k_init, OBS_SIZE, ACTION_SIZE)
     leaves, treedef = jax.tree_util.tree_flatten(params)
     keys = jax.random.split(k_noise, len(leaves))
-    noisy = [p + 0.1 * jax.random.normal(k, p.shape) for p, k in zip(leaves, keys)]
+    noisy = [p + 0.1 * jax.random.normal(k, p.shape) for p, k in zip(leaves, keys, strict=True)]
     return jax.tree_util.tree_unflatten(treedef, noisy)
 
 

@@ -8,9 +8,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from tests.toy_env import ReachEnv
 
 from bottlefarm.train import PPOConfig, PPOHParams, make_train, networks, rollout
+from tests.toy_env import ReachEnv
 
 CHUNK = 3
 N_CHUNKS = 7
@@ -20,7 +20,7 @@ LEARNING_RATES = (1e-3, 1e-3, 1e-3, 1e-3, 0.0)  # four learners and a control th
 def tree_equal(a, b) -> bool:
     leaves_a, leaves_b = jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)
     return len(leaves_a) == len(leaves_b) and all(
-        np.array_equal(x, y, equal_nan=True) for x, y in zip(leaves_a, leaves_b))
+        np.array_equal(x, y, equal_nan=True) for x, y in zip(leaves_a, leaves_b, strict=True))
 
 
 @pytest.fixture(scope="module")

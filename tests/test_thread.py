@@ -68,7 +68,7 @@ def test_mjx_holds_the_thread_in_any_batch(thread_env):
 def test_cpu_twin_holds_the_thread():
     env = mjx_env.make_gym("unscrew_thread")
     worst = 0.0
-    for p, f, a in zip(*_grid()):
+    for p, f, a in zip(*_grid(), strict=True):
         env.reset(options={"pitch_m_per_rad": float(p), "friction_nm": float(f)})
         for _ in range(STEPS):
             _, _, _, _, info = env.step(np.array([a, -a]))

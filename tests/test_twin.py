@@ -68,7 +68,7 @@ def test_thread_releases_cap_past_pi_and_cap_lifts_off():
     right = sim.ids.right
     import mujoco
 
-    for k in range(60):
+    for _ in range(60):
         target = sim.grippers["right"].p + np.array([0, 0, 0.001])
         q, _ = sim._ik("right", sim.grippers["right"].R, target)
         sim.data.ctrl[right.ctrl] = q

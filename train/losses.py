@@ -95,7 +95,8 @@ def ppo_loss(
 
     loss = L_clip (PPO Eq. 7, negated) + ent_coef * (-mean entropy) + vf_coef * MSE(returns, V).
     Terms: "policy_gradient_loss", "value_loss", "entropy_loss", "approx_kl"
-    (mean((r - 1) - log r), the low-variance KL estimator SB3 logs), "clip_fraction" (mean |r - 1| > clip_range), "loss".
+    (mean((r - 1) - log r), the low-variance KL estimator SB3 logs), "clip_fraction"
+    (mean |r - 1| > clip_range), "loss".
     """
     values, log_prob, entropy = networks.evaluate_actions(params, batch.obs, batch.actions)
     advantages = batch.advantages

@@ -51,7 +51,7 @@ def orthogonal_kernels(keys: Sequence[jax.Array], shapes: Sequence[tuple[int, in
     QRs at once can leave every worker waiting on the other, and the farm's init never ends.
     """
     draws = [jax.random.normal(key, (n_in, n_out) if n_in >= n_out else (n_out, n_in), jnp.float32)
-             for key, (n_in, n_out) in zip(keys, shapes)]
+             for key, (n_in, n_out) in zip(keys, shapes, strict=True)]
     rows, cols = max(d.shape[0] for d in draws), max(d.shape[1] for d in draws)
     a = jnp.stack([jnp.pad(d, ((0, rows - d.shape[0]), (0, cols - d.shape[1]))) for d in draws])
 
@@ -65,7 +65,7 @@ def orthogonal_kernels(keys: Sequence[jax.Array], shapes: Sequence[tuple[int, in
 
     q = jax.lax.fori_loop(0, cols, column, jnp.zeros_like(a))
     kernels = []
-    for i, ((n_in, n_out), scale) in enumerate(zip(shapes, scales)):
+    for i, ((n_in, n_out), scale) in enumerate(zip(shapes, scales, strict=True)):
         qi = q[i, :max(n_in, n_out), :min(n_in, n_out)]
         kernels.append(scale * (qi if n_in >= n_out else qi.T))
     return kernels

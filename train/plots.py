@@ -70,7 +70,7 @@ def _load_all(folders) -> list[tuple[str, dict[str, np.ndarray]]]:
     loaded = [load_sweep_metrics(f) for f in folders]
     names = [n for n, _ in loaded]
     return [(n if names.count(n) == 1 else f"{n} [{f}]", m)
-            for (n, m), f in zip(loaded, folders)]
+            for (n, m), f in zip(loaded, folders, strict=True)]
 
 
 def _healthy(m: dict[str, np.ndarray]) -> np.ndarray:
@@ -114,7 +114,7 @@ def fig10(folders: Sequence[str | pathlib.Path], out: str | pathlib.Path = "fig1
     out.parent.mkdir(parents=True, exist_ok=True)
     fig, (ax_len, ax_rew) = plt.subplots(1, 2, figsize=(11, 4.6))
     rows, windows, bounded = [], set(), []
-    for folder, (name, m) in zip(folders, _load_all(folders)):
+    for folder, (name, m) in zip(folders, _load_all(folders), strict=True):
         window = stats_window(folder)
         windows.add(window)
         if not window_full(m, window)[1]:
@@ -214,7 +214,7 @@ def format_table(rows: Sequence[dict], cols: Sequence[str]) -> list[str]:
 
     def line(values):
         return "  ".join(v.ljust(w) if c in TEXT_COLUMNS else v.rjust(w)
-                         for c, v, w in zip(cols, values, widths)).rstrip()
+                         for c, v, w in zip(cols, values, widths, strict=True)).rstrip()
 
     return [line(list(cols))] + [line(values) for values in cells]
 
@@ -253,7 +253,7 @@ def compare(folders: Sequence[str | pathlib.Path], out: str | pathlib.Path = "co
     plt = _matplotlib()
     out = pathlib.Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    tables = [run_table(f, converge_tol, name, m) for f, (name, m) in zip(folders, _load_all(folders))]
+    tables = [run_table(f, converge_tol, name, m) for f, (name, m) in zip(folders, _load_all(folders), strict=True)]
     summary = [_summary(name, rows) for name, rows in tables]
     lines = format_table([r for _, rows in tables for r in rows], RUN_COLUMNS)
     lines += ["", "across sweeps:", *format_table(summary, list(summary[0]))]
@@ -278,7 +278,7 @@ def panel_points(tables: Sequence[tuple[str, list[dict]]]) -> dict[str, dict[str
               "converge": {"converged": [], "unconverged": [], "failed": []}}
     for k, (_, rows) in enumerate(tables):
         xs = k + np.linspace(-0.15, 0.15, max(len(rows), 1))[: len(rows)]
-        for x, r in zip(xs, rows):
+        for x, r in zip(xs, rows, strict=True):
             x = float(x)
             if r["failed"]:
                 points["reward"]["failed"].append((x, r["last_reward"]))
@@ -322,7 +322,7 @@ def compare_figure(tables, summary, converge_tol: float):
         ax_r.errorbar(k + 0.3, s["final_reward_mean"], s["final_reward_std"], fmt="o", color="k",
                       capsize=4)
     ticks = [f"{name}\n{s['runs'] - s['failed']}/{s['runs']} healthy"
-             for (name, _), s in zip(tables, summary)]
+             for (name, _), s in zip(tables, summary, strict=True)]
     for ax, title in ((ax_r, "final ep_rew_mean per run (black: mean +- std of healthy)"),
                       (ax_c, f"env steps to converge ({100 * converge_tol:g}% of plateau)")):
         ax.set_xticks(range(len(tables)), ticks)
