@@ -138,7 +138,8 @@ def main(out: str = "results/quickstart", config: str | None = None, sets: list[
 
     from bottlefarm.evaluation import gap
 
-    gap_result = step(f"sim-to-real gap x {gap_runs}", lambda: gap.run_gap(zip_path, runs=gap_runs, out_dir=root / "gap"))
+    gap_result = step(f"sim-to-real gap x {gap_runs}",
+                      lambda: gap.run_gap(zip_path, runs=gap_runs, out_dir=root / "gap"))
 
     summary = {
         "device": "gpu" if gpu else "cpu", "config": config, "trained_here": sweep is None,

@@ -32,7 +32,10 @@ def mjx_episodes(params, scene: str, overrides: dict, n_episodes: int, seed: int
         k = keys[start:start + width]
         # The env itself ends every episode by max_episode_steps, so each world gets its steps.
         s, ok, n = episodes.run_until_done(reset(k), step, act, env.cfg.max_episode_steps)
-        succ.append(ok); pitch.append(np.asarray(s.info["pitch"])); fric.append(np.asarray(s.info["friction"])); steps.append(n)
+        succ.append(ok)
+        pitch.append(np.asarray(s.info["pitch"]))
+        fric.append(np.asarray(s.info["friction"]))
+        steps.append(n)
     return (np.concatenate(succ)[:n_episodes], np.concatenate(pitch)[:n_episodes],
             np.concatenate(fric)[:n_episodes], np.concatenate(steps)[:n_episodes])
 
@@ -43,7 +46,7 @@ def cpu_episodes(model, scene: str, overrides: dict, pitch, friction):
 
     env = mjx_env.make_gym(scene, **overrides)
     succ = []
-    for p, f in zip(pitch, friction):
+    for p, f in zip(pitch, friction, strict=True):
         obs, _ = env.reset(options={"pitch_m_per_rad": float(p), "friction_nm": float(f)})
         ok = False
         for _ in range(env.cfg.max_episode_steps):

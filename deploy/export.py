@@ -128,7 +128,7 @@ def deploy_run(sweep_dir: str | pathlib.Path, out: str | pathlib.Path, run: int 
         "env_overrides": meta.get("env_overrides", {}), "dr_ranges": meta.get("dr_ranges"),
         "env_steps": meta.get("env_steps"), "hparams": meta.get("hparams"), "network": meta["network"],
         **failure, "sweep_config": _sweep_config(sweep_dir),
-        "verification_max_abs_diff": diffs, "created": dt.datetime.now(dt.timezone.utc).isoformat(),
+        "verification_max_abs_diff": diffs, "created": dt.datetime.now(dt.UTC).isoformat(),
     }
     out = pathlib.Path(out)
     if fmt == "sb3":

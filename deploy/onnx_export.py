@@ -51,7 +51,8 @@ def export(model, out: str | pathlib.Path, metadata: dict[str, Any], n_check: in
         path = pathlib.Path(tmp) / "policy.onnx"
         torch.onnx.export(
             module, (torch.zeros(1, obs_size),), str(path), input_names=["obs"],
-            output_names=["action", "value"], dynamic_axes={"obs": {0: "batch"}, "action": {0: "batch"}, "value": {0: "batch"}},
+            output_names=["action", "value"],
+            dynamic_axes={"obs": {0: "batch"}, "action": {0: "batch"}, "value": {0: "batch"}},
             dynamo=False,
         )
         proto = onnx.load(str(path))

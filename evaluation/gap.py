@@ -94,8 +94,10 @@ def _side(c: Curves, tol_rad: float) -> dict[str, Any]:
     s_mean, s_std = _stat(steps)
     f_mean, f_std = _stat(c.final())
     return {
-        "runs": c.runs, "success_rate": float(np.mean(c.success)), "goal_reached_rate": float(np.mean(np.isfinite(steps))),
-        "steps_to_goal_mean": s_mean, "steps_to_goal_std": s_std, "steps_to_goal": [None if not np.isfinite(s) else s for s in steps],
+        "runs": c.runs, "success_rate": float(np.mean(c.success)),
+        "goal_reached_rate": float(np.mean(np.isfinite(steps))),
+        "steps_to_goal_mean": s_mean, "steps_to_goal_std": s_std,
+        "steps_to_goal": [None if not np.isfinite(s) else s for s in steps],
         "final_angle_rad_mean": f_mean, "final_angle_rad_std": f_std,
         "final_goal_error_rad_mean": float(np.mean(np.abs(GOAL_RAD - c.final()))),
     }
@@ -145,11 +147,11 @@ def sim_curves(params, env_name: str, overrides: dict, runs: int, seed: int = 0,
     angles, success = [], []
     for start in range(0, n_total, width):
         s = reset(keys[start:start + width])
-        rows = [np.asarray(s.info["relative_angle"], float)]
+        recorded = [np.asarray(s.info["relative_angle"], float)]
         _, ok, ends = episodes.run_until_done(
             s, step, lambda o: act(params, o), env.cfg.max_episode_steps,
-            on_step=lambda st: rows.append(np.asarray(st.info["relative_angle"], float)))
-        rows = np.stack(rows, 1)  # [width, steps + 1]
+            on_step=lambda st, rec=recorded: rec.append(np.asarray(st.info["relative_angle"], float)))
+        rows = np.stack(recorded, 1)  # [width, steps + 1]
         angles += [rows[i, : ends[i] + 1].copy() for i in range(width)]
         success.append(ok)
     return Curves(angles=angles[:runs], success=np.concatenate(success)[:runs])

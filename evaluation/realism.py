@@ -199,7 +199,8 @@ class RealWorld:
         """This episode's drawn values, JSON-ready."""
         return {
             "seed": self.seed,
-            "pitch_mm_per_turn": None if self.pitch_m_per_rad is None else self.pitch_m_per_rad / MM_PER_TURN_TO_M_PER_RAD,
+            "pitch_mm_per_turn": (None if self.pitch_m_per_rad is None
+                                  else self.pitch_m_per_rad / MM_PER_TURN_TO_M_PER_RAD),
             "friction_nm": self.friction_nm,
             "joint_offset_rad": {s: self.joint_offset_rad[s].tolist() for s in C.SIDES},
             "ft_bias_n": self.ft_bias_n,

@@ -77,7 +77,8 @@ def test_zip_loads_without_the_project(deployed, sweep):
         "assert float(m.action_space.low.min()) == -1.0 and float(m.action_space.high.max()) == 1.0; "
         f"obs = np.load({str(sweep / 'obs.npy')!r}); a, _ = m.predict(obs, deterministic=True); "
         f"np.save({str(sweep / 'act.npy')!r}, a); "
-        "bad = [k for k in sys.modules if k.split('.')[0] == 'jax' or k.startswith(('bottlefarm.train', 'bottlefarm.deploy', 'bottlefarm.mjx_env', 'bottlefarm.assets'))]; "
+        "bad = [k for k in sys.modules if k.split('.')[0] == 'jax' or k.startswith(("
+        "'bottlefarm.train', 'bottlefarm.deploy', 'bottlefarm.mjx_env', 'bottlefarm.assets'))]; "
         "assert not bad, bad"
     )
     np.save(sweep / "obs.npy", obs)
