@@ -133,10 +133,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--kills", type=int, default=24, help="SIGKILLs in all (default 24)")
     p.add_argument("--work", default="/tmp/kill_resume", help="folder for the sweeps and the compile cache")
     p.add_argument("--seed", type=int, default=0, help="seed of the kill moments")
+    p.add_argument("--cache", default=None, help="JAX compilation cache folder (default <work>/jax-cache)")
     args = p.parse_args(argv)
     work = pathlib.Path(args.work)
     work.mkdir(parents=True, exist_ok=True)
-    cache, rng = work / "jax-cache", random.Random(args.seed)
+    cache, rng = pathlib.Path(args.cache or work / "jax-cache"), random.Random(args.seed)
     ref = work / "reference"
     log = open(work / "train.log", "ab")
     if not (ref / "status.json").exists() or not json.loads((ref / "status.json").read_text()).get("done"):

@@ -17,7 +17,8 @@ def test_killed_and_resumed_sweeps_equal_an_uninterrupted_one(tmp_path):
     spec = importlib.util.spec_from_file_location("kill_resume", ROOT / "scripts/kill_resume.py")
     kill_resume = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(kill_resume)
-    assert kill_resume.main(["--kills", "6", "--work", str(tmp_path), "--seed", "1"]) == 0
+    cache = ROOT / ".cache" / "jax"  # the test session's compilation cache (tests/conftest.py)
+    assert kill_resume.main(["--kills", "6", "--work", str(tmp_path), "--seed", "1", "--cache", str(cache)]) == 0
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["kills"] == 6 and all(n == 2 for n in summary["kills_by_mode"].values())
     assert summary["sweeps"] and all(s["identical"] for s in summary["sweeps"])
