@@ -8,7 +8,7 @@ import os
 import pathlib
 import sys
 
-from bottlefarm.errors import UserError, debug_enabled, format_error
+from bottlefarm.common.errors import UserError, debug_enabled, format_error
 
 
 def _sweep_config(args: argparse.Namespace):

@@ -15,7 +15,7 @@ import pathlib
 import shutil
 import time
 
-from bottlefarm.errors import UserError
+from bottlefarm.common.errors import UserError
 from bottlefarm.mjx_env.xla import prepare_jax
 
 # What the steps after training import, found before any compile (so a missing one fails

@@ -18,7 +18,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from bottlefarm.errors import UserError
+from bottlefarm.common.errors import UserError
 from bottlefarm.mjx_env import task
 
 METADATA_MEMBER = "bottlefarm_metadata.json"

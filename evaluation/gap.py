@@ -38,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from bottlefarm.errors import UserError, describe_yaml_error
+from bottlefarm.common.errors import UserError, describe_yaml_error
 from bottlefarm.evaluation import policies
 from bottlefarm.evaluation.realism import RealismConfig, RealWorld
 

@@ -34,7 +34,7 @@ import numpy as np
 
 from bottlefarm.assets import constants as C
 from bottlefarm.assets import ids as I
-from bottlefarm.errors import UserError
+from bottlefarm.common.errors import UserError
 
 MM_PER_TURN_TO_M_PER_RAD = 1e-3 / (2.0 * math.pi)
 

@@ -17,7 +17,7 @@ import time
 from typing import Any
 
 from bottlefarm.assets.gl import default_mujoco_gl
-from bottlefarm.errors import UserError
+from bottlefarm.common.errors import UserError
 
 default_mujoco_gl()  # before mujoco's import, which reads MUJOCO_GL
 

@@ -77,7 +77,7 @@ def test_exponent_floats_without_a_dot_read_as_floats(tmp_path):
 
 
 def test_config_errors_are_user_errors_and_value_errors():
-    from bottlefarm.errors import UserError
+    from bottlefarm.common.errors import UserError
 
     with pytest.raises(SweepConfigError, match="'n_runs': must be >= 1") as e:
         sweep.load_sweep(ROOT / "configs/quick.yaml", ["n_runs=0"])

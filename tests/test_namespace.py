@@ -3,7 +3,7 @@
 import subprocess
 import sys
 
-FOLDERS = ("assets", "mjx_env", "train", "deploy", "pipeline", "evaluation", "bench")
+FOLDERS = ("common", "assets", "mjx_env", "train", "deploy", "pipeline", "evaluation", "bench")
 
 
 def test_only_bottlefarm_is_importable_from_another_folder(tmp_path):

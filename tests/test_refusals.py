@@ -332,7 +332,7 @@ def test_deploy_allow_failed_records_the_failure(tmp_path, trained):
 ])
 def test_pipeline_config_refuses_placements_off_the_table(field, value, words):
     """No command-line option sets the placement ranges; the config refuses them for API callers."""
-    from bottlefarm.errors import UserError
+    from bottlefarm.common.errors import UserError
     from bottlefarm.pipeline import run
 
     with pytest.raises(UserError, match=re.escape(words)):

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from bottlefarm.errors import UserError
+from bottlefarm.common.errors import UserError
 from bottlefarm.train import loop, results
 
 

@@ -18,7 +18,7 @@ import zipfile
 
 import numpy as np
 
-from bottlefarm.errors import UserError
+from bottlefarm.common.errors import UserError
 
 FIRST_COLUMNS = ("run", "update", "env_steps", "failed")  # train.results.FIRST_COLUMNS, without JAX
 

@@ -25,7 +25,7 @@ from typing import Any
 
 import yaml
 
-from bottlefarm.errors import UserError, describe_yaml_error
+from bottlefarm.common.errors import UserError, describe_yaml_error
 from bottlefarm.mjx_env.task import ENV_NAMES  # the env names, without importing JAX
 from bottlefarm.train.config import PPOConfig
 from bottlefarm.train.keyvalue import load_yaml
