@@ -1,7 +1,6 @@
 #!/usr/bin/env bash
 # The project's test command (what the README and CI run): the default, CPU-only suite.
 set -uo pipefail
-export MUJOCO_GL="${MUJOCO_GL:-egl}"
 # XLA's CPU scheduler flag: see mjx_env/xla.py (vmapped MJX steps can deadlock without it).
 # LLVM at -O1, as the farm compiles for a CPU (`train.farm.HOST_COMPILER_OPTIONS`): shorter
 # compiles, and the tests' verdicts hold at every optimization level.
