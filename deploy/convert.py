@@ -96,6 +96,8 @@ def check_state_dict(state_dict: dict[str, np.ndarray], net: dict[str, Any], sou
 
 def load_farm_checkpoint(folder: pathlib.Path, stem: str = "params") -> tuple[dict, dict, pathlib.Path]:
     """(SB3 state dict as NumPy, metadata, npz path) of one farm run checkpoint."""
+    from flax import traverse_util  # JAX comes with networks anyway
+
     from bottlefarm.train import networks
 
     folder = pathlib.Path(folder)
@@ -117,13 +119,7 @@ def load_farm_checkpoint(folder: pathlib.Path, stem: str = "params") -> tuple[di
         if isinstance(exc, CheckpointError):
             raise
         raise CheckpointError(f"{meta_path}: its 'network' section has no integer obs_size and action_size") from None
-    params: dict[str, Any] = {}
-    for path, value in flat.items():
-        node = params
-        *parents, leaf = path.split(".")
-        for part in parents:
-            node = node.setdefault(part, {})
-        node[leaf] = value
+    params = traverse_util.unflatten_dict(flat, sep=".")
     try:
         state_dict = networks.to_sb3_state_dict(params)
     except (KeyError, ValueError, TypeError) as exc:
