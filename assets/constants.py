@@ -73,6 +73,8 @@ CAP_SLIDE_JOINT = "cap_slide"
 CAP_HINGE_JOINT = "cap_hinge"
 THREAD_EQUALITY = "thread"
 CAP_GRASP_WELD = "cap_grasp"
+CAP_GRIP = "cap_grip"  # the right gripper's hold on the cap (task scenes): welded to the gripper
+CAP_GRIP_JOINT = "cap_grip_hinge"  # the cap turns with the grip through this hinge's friction
 BOTTLE_FREE_JOINT = "bottle_free"
 
 # Bottle geometry: a small ISBT-style PET bottle with a 28 mm PCO 1881 closure.
@@ -90,6 +92,10 @@ NOMINAL_PITCH_M_PER_RAD = PCO1881_PITCH_M_PER_TURN / (2.0 * math.pi)
 RELEASE_ANGLE_RAD = math.pi
 # Nominal cap-on-thread friction torque (hinge frictionloss), N*m.
 NOMINAL_CAP_FRICTION_NM = 0.3
+# Nominal torque the right gripper's hold on the cap transmits about the cap axis before it slips
+# (the grip hinge's frictionloss), N*m: well above the widest cap friction the thread is tested
+# with (2 N*m), so nothing slips unless the grip bound is randomized lower.
+NOMINAL_GRIP_TORQUE_NM = 5.0
 
 TABLE_HEIGHT_M = 0.72
 TABLE_SIZE_M = (0.6, 1.0, 0.03)  # x, y, top thickness

@@ -36,6 +36,8 @@ class SceneIds:
     cap_hinge_qpos: int | None
     cap_hinge_dof: int | None
     cap_body: int | None
+    grip_hinge_qpos: int | None  # the right gripper's hold on the cap (slip angle, rad)
+    grip_hinge_dof: int | None
     thread_eq: int | None
     camera: int
 
@@ -78,6 +80,7 @@ def scene_ids(model: mujoco.MjModel) -> SceneIds:
     hinge = _optional(model.joint, C.CAP_HINGE_JOINT)
     cap = _optional(model.body, C.CAP)
     thread = _optional(model.equality, C.THREAD_EQUALITY)
+    grip = _optional(model.joint, C.CAP_GRIP_JOINT)
     return SceneIds(
         left=_arm(model, "left"),
         right=_arm(model, "right"),
@@ -86,6 +89,8 @@ def scene_ids(model: mujoco.MjModel) -> SceneIds:
         cap_hinge_qpos=None if hinge is None else int(hinge.qposadr[0]),
         cap_hinge_dof=None if hinge is None else int(hinge.dofadr[0]),
         cap_body=None if cap is None else cap.id,
+        grip_hinge_qpos=None if grip is None else int(grip.qposadr[0]),
+        grip_hinge_dof=None if grip is None else int(grip.dofadr[0]),
         thread_eq=None if thread is None else thread.id,
         camera=model.camera(C.HEAD_CAMERA).id,
     )

@@ -3,8 +3,11 @@
 - `unscrew` (training, Fig. 9): the robot in the pre-unscrew pose, no bottle model, as the
   paper's training simulation.
 - `unscrew_thread`: the same, with the bottle fixed in the left gripper and the cap on a
-  helical thread about the bottle axis, gripped by the right gripper (a soft weld stands in
-  for the rubber grip). The thread is a slide and a hinge coupled by a joint equality,
+  helical thread about the bottle axis, gripped by the right gripper. The grip is a body
+  (`C.CAP_GRIP`) welded to the right grasp frame (a soft weld stands in for the rubber pads)
+  and joined to the cap by a hinge about the cap axis whose frictionloss is the torque the grip
+  transmits (`C.NOMINAL_GRIP_TORQUE_NM`, randomized per episode by the env): past it the cap
+  slips in the grip. The thread is a slide and a hinge coupled by a joint equality,
   hinge = slide / p, i.e. z = p * theta (Eq. 1). The hinge axis points down, so the hinge
   angle equals the relative angle theta_left - theta_right of Eq. 5. Cap friction is the
   hinge's frictionloss; an armature on the slide keeps the equality stiff against the grip's
@@ -44,8 +47,21 @@ _CAP_MASS_KG = 0.005
 # at 1.5 mm/turn): on the bare slide the grip's pull makes the thread soft, and MJX's few float32
 # solver iterations stop short of z = p * theta by several % at low pitch. With 0.1 kg the thread
 # holds within 1 % (tests/test_thread.py), and the screw's dynamics stay: about the hinge the
-# armature adds 0.1 kg * p^2 (5e-8 kg m^2 at 4.5 mm/turn) to the hinge's 1e-4 kg m^2.
+# armature adds 0.1 kg * p^2 (5e-8 kg m^2 at 4.5 mm/turn) to the hinge's 1e-3 kg m^2.
 _CAP_SLIDE_ARMATURE_KG = 0.1
+# The grip body: a small point mass (no geom) whose hinge inertia is the armature, as the cap's.
+_GRIP_MASS_KG = 0.001
+_GRIP_INERTIA_KG_M2 = 1e-7
+_GRIP_ARMATURE_KG_M2 = 1e-3
+_CAP_HINGE_ARMATURE_KG_M2 = 1e-3
+# The cap's and the grip's frictionloss rows: stiff (impedance 0.999, 8 ms time constant). A
+# friction row holds softly, letting its dof creep at about (1 - d) / d * F / (I * b) rad/s
+# under a torque F (b = 2 / (d * timeconst), I the dof's inertia), so at MuJoCo's defaults
+# (0.9, 20 ms) and 1e-4 kg m^2 both rows creep like dampers well below their bounds and
+# neither the cap friction nor the grip bound is felt; with these rows and 1e-3 kg m^2 each
+# the cap follows a holding grip and stays put under a slipping one (tests/test_grip.py).
+_FRICTION_SOLREF = (0.008, 1.0)
+_FRICTION_SOLIMP = (0.999, 0.999, 0.001, 0.5, 2.0)
 
 
 def _quat_from_mat(mat: np.ndarray) -> np.ndarray:
@@ -98,7 +114,8 @@ def _add_bottle(parent: mujoco.MjsBody, pos, quat, collide: bool, free: bool) ->
     )
     cap.add_joint(
         name=C.CAP_HINGE_JOINT, type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 0, -1],
-        frictionloss=C.NOMINAL_CAP_FRICTION_NM, damping=0.005, armature=1e-4,
+        frictionloss=C.NOMINAL_CAP_FRICTION_NM, damping=0.005, armature=_CAP_HINGE_ARMATURE_KG_M2,
+        solref_friction=_FRICTION_SOLREF, solimp_friction=_FRICTION_SOLIMP,
     )
     cap.add_geom(
         name=C.CAP_GEOM, type=mujoco.mjtGeom.mjGEOM_CYLINDER,
@@ -116,6 +133,17 @@ def _add_thread(spec: mujoco.MjSpec, pitch_m_per_rad: float) -> None:
     eq.data[:5] = [0.0, 1.0 / pitch_m_per_rad, 0.0, 0.0, 0.0]
     eq.solref = [0.005, 1.0]
     spec.add_exclude(bodyname1=C.BOTTLE, bodyname2=C.CAP)
+
+
+def _add_grip(spec: mujoco.MjSpec) -> mujoco.MjsBody:
+    """The right gripper's hold on the cap: a body at the cap's frame turning about the cap axis
+    (the hinge points down, as the cap's) with the grip's torque bound as its frictionloss."""
+    grip = spec.body(C.CAP).add_body(name=C.CAP_GRIP, mass=_GRIP_MASS_KG,
+                                     inertia=[_GRIP_INERTIA_KG_M2] * 3, explicitinertial=True)
+    grip.add_joint(name=C.CAP_GRIP_JOINT, type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 0, -1],
+                   frictionloss=C.NOMINAL_GRIP_TORQUE_NM, armature=_GRIP_ARMATURE_KG_M2,
+                   solref_friction=_FRICTION_SOLREF, solimp_friction=_FRICTION_SOLIMP)
+    return grip
 
 
 def _add_light_and_floor(spec: mujoco.MjSpec) -> None:
@@ -169,21 +197,22 @@ def unscrew_spec(with_bottle: bool, pitch_m_per_rad: float = C.NOMINAL_PITCH_M_P
         grasp_l = spec.body(C.GRASP_FRAME["left"])
         _add_bottle(grasp_l, pos=[0, 0, 0], quat=_quat_from_mat(R_l.T), collide=False, free=False)
         _add_thread(spec, pitch_m_per_rad)
+        _add_grip(spec)
         h = C.BOTTLE_BODY_HEIGHT_M / 2
         p_cap = p_l + np.array([0, 0, h + 0.005 + C.CAP_HEIGHT_M / 2])
         weld = spec.add_equality(
             name=C.CAP_GRASP_WELD, type=mujoco.mjtEq.mjEQ_WELD,
-            name1=C.GRASP_FRAME["right"], name2=C.CAP, objtype=mujoco.mjtObj.mjOBJ_BODY,
+            name1=C.GRASP_FRAME["right"], name2=C.CAP_GRIP, objtype=mujoco.mjtObj.mjOBJ_BODY,
         )
         # eq_data: anchor (3, on body2), relpose of body2 in body1 (pos 3, quat 4), torquescale.
         rel_pos = R_r.T @ (p_cap - p_r)
-        rel_quat = _quat_from_mat(R_r.T)  # cap axes = world axes
+        rel_quat = _quat_from_mat(R_r.T)  # grip axes = cap axes = world axes
         weld.data[:11] = [0, 0, 0, *rel_pos, *rel_quat, 1.0]
         weld.solref = [0.01, 1.0]
     if lean:
         _freeze_joints(spec, _pose_qpos(spec.compile(), C.PRE_UNSCREW_POSE), C.IDLE_TASK_JOINTS)
         for joint in spec.joints:
-            if joint.name not in (C.CAP_SLIDE_JOINT, C.CAP_HINGE_JOINT):
+            if joint.name not in (C.CAP_SLIDE_JOINT, C.CAP_HINGE_JOINT, C.CAP_GRIP_JOINT):
                 joint.frictionloss = 0.0
                 joint.limited = mujoco.mjtLimited.mjLIMITED_FALSE
     spec.compiler.fusestatic = fuse_static

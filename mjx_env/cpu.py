@@ -81,6 +81,11 @@ class UnscrewSim:
         self._key = self.model.key("pre_unscrew").id
         self.pitch_m_per_rad = C.NOMINAL_PITCH_M_PER_RAD
         self.friction_nm = C.NOMINAL_CAP_FRICTION_NM
+        self.grip_torque_nm = C.NOMINAL_GRIP_TORQUE_NM
+        self.servo_kp_scale = 1.0
+        self._arm_ctrl = np.concatenate([self.ids.left.ctrl, self.ids.right.ctrl])
+        self._gain0 = self.model.actuator_gainprm.copy()
+        self._bias0 = self.model.actuator_biasprm.copy()
         self.grippers: dict[str, Gripper] = {}
         self.steps = 0
         self.last_singular = np.zeros(2, bool)
@@ -88,12 +93,23 @@ class UnscrewSim:
         self.rng = np.random.default_rng(0)  # F/T and observation noise (the gym env reseeds it)
 
     # --- world parameters (domain randomization writes these) ---------------------------
-    def set_world_params(self, pitch_m_per_rad: float, friction_nm: float) -> None:
+    def set_world_params(self, pitch_m_per_rad: float, friction_nm: float,
+                         grip_torque_nm: float = C.NOMINAL_GRIP_TORQUE_NM, servo_kp_scale: float = 1.0) -> None:
+        """One episode's world: thread pitch (m/rad), cap friction and grip torque bound (N*m),
+        and the arm servos' kp factor (kv by its square root, so the damping ratio stays), as
+        the MJX env's `world_model` writes them."""
         self.pitch_m_per_rad = float(pitch_m_per_rad)
         self.friction_nm = float(friction_nm)
+        self.grip_torque_nm = float(grip_torque_nm)
+        self.servo_kp_scale = float(servo_kp_scale)
         if self.has_thread:
             self.model.eq_data[self.ids.thread_eq, 1] = 1.0 / self.pitch_m_per_rad
             self.model.dof_frictionloss[self.ids.cap_hinge_dof] = self.friction_nm
+            self.model.dof_frictionloss[self.ids.grip_hinge_dof] = self.grip_torque_nm
+        a = self._arm_ctrl
+        self.model.actuator_gainprm[a, 0] = self._gain0[a, 0] * self.servo_kp_scale
+        self.model.actuator_biasprm[a, 1] = self._bias0[a, 1] * self.servo_kp_scale
+        self.model.actuator_biasprm[a, 2] = self._bias0[a, 2] * np.sqrt(self.servo_kp_scale)
 
     def reset(self, arm_qpos_offset: np.ndarray | None = None) -> np.ndarray:
         """Reset to the Fig. 9 pose; `arm_qpos_offset` `[14]` (left then right) jitters it."""
@@ -194,11 +210,14 @@ class UnscrewSim:
         }
 
     def thread_state(self) -> dict:
-        """Cap slide (m) and hinge (rad) and whether the thread still holds the cap."""
+        """Cap slide (m) and hinge (rad, the cap's turn on the bottle), whether the thread still
+        holds the cap, and the grip's slip (rad): the grippers' relative angle less the cap's turn."""
         if not self.has_thread:
             return {}
+        cap = float(self.data.qpos[self.ids.cap_hinge_qpos])
         return {
             "cap_z_m": float(self.data.qpos[self.ids.cap_slide_qpos]),
-            "cap_angle_rad": float(self.data.qpos[self.ids.cap_hinge_qpos]),
+            "cap_angle_rad": cap,
+            "slip_rad": self.relative_angle_rad - cap,
             "thread_engaged": bool(self.data.eq_active[self.ids.thread_eq]),
         }

@@ -1,8 +1,11 @@
 """The CPU twin as a Gymnasium env: same model, observation, reward and control law as MJX.
 
-Pitch and friction are drawn per episode from the task config's ranges (NumPy generator
-seeded through `reset(seed=...)`), or fixed with `reset(options={"pitch_m_per_rad": p,
-"friction_nm": f})` so an episode can replay an MJX world's draw.
+Pitch, friction, the grip's torque bound and the servo kp factor are drawn per episode from
+the task config's ranges (NumPy generator seeded through `reset(seed=...)`; the last two only
+where their range is not a single value, so the generator's stream is what it was without
+them), or fixed with `reset(options={"pitch_m_per_rad": p, "friction_nm": f,
+"grip_torque_nm": g, "servo_kp_scale": s})` so an episode can replay an MJX world's draw.
+Actuation latency and action noise are the MJX env's only (`mjx_env.unscrew`).
 """
 
 from __future__ import annotations
@@ -12,6 +15,12 @@ import numpy as np
 
 from bottlefarm.mjx_env import task as T
 from bottlefarm.mjx_env.cpu import UnscrewSim
+
+
+def _draw(rng: np.random.Generator, low_high: tuple[float, float]) -> float:
+    """Uniform in [low, high]; the value itself, with no draw, for a single-value range."""
+    lo, hi = low_high
+    return float(lo) if lo == hi else float(rng.uniform(lo, hi))
 
 
 class UnscrewGymEnv(gym.Env):
@@ -29,8 +38,10 @@ class UnscrewGymEnv(gym.Env):
         rng = self.np_random
         pitch = options.get("pitch_m_per_rad", rng.uniform(*self.cfg.pitch_range_m_per_rad))
         friction = options.get("friction_nm", rng.uniform(*self.cfg.friction_range_nm))
+        grip = options.get("grip_torque_nm", _draw(rng, self.cfg.grip_torque_range_nm))
+        kp = options.get("servo_kp_scale", _draw(rng, self.cfg.servo_kp_scale_range))
         self.sim.rng = rng
-        self.sim.set_world_params(pitch, friction)
+        self.sim.set_world_params(pitch, friction, grip, kp)
         offset = options.get("arm_qpos_offset")
         if offset is None and self.cfg.init_jitter_rad > 0:
             offset = rng.uniform(-self.cfg.init_jitter_rad, self.cfg.init_jitter_rad, 14)
@@ -43,6 +54,8 @@ class UnscrewGymEnv(gym.Env):
             "is_success": out["success"],
             "pitch": self.sim.pitch_m_per_rad,
             "friction": self.sim.friction_nm,
+            "grip_torque": self.sim.grip_torque_nm,
+            "servo_kp_scale": self.sim.servo_kp_scale,
             **self.sim.thread_state(),
         }
 

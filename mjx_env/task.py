@@ -19,6 +19,8 @@ import math
 
 import numpy as np
 
+from bottlefarm.assets import constants as C
+
 ENV_NAMES = ("unscrew", "unscrew_thread")
 """The task's envs, one per scene (`mjx_env.make`, `mjx_env.make_gym`, sweep configs' `env`)."""
 OBS_SIZE = 24
@@ -27,6 +29,11 @@ ACTION_SIZE = 2
 # positions within 2 m of the base.
 OBS_LOW, OBS_HIGH = -2.0, 2.0
 GOAL_RELATIVE_ANGLE_RAD = math.pi
+MAX_LATENCY_STEPS = 2
+"""Largest actuation latency the env models (control steps): its action queue holds this many
+past actions besides the current one."""
+SERVO_KP_SCALE_MAX = 10.0
+"""Largest factor on the arm servos' kp a config may draw."""
 
 
 def observation(R_left, p_left, R_right, p_right, xp=np):
@@ -161,7 +168,22 @@ class TaskConfig:
     pitch_range_m_per_rad: tuple[float, float] = (0.0027 / (2 * math.pi), 0.0027 / (2 * math.pi))
     """Thread pitch drawn per episode (Eq. 1's p); PCO 1881 is 2.7 mm/turn."""
     friction_range_nm: tuple[float, float] = (0.3, 0.3)
-    """Cap hinge friction torque drawn per episode."""
+    """Cap hinge friction torque drawn per episode (N*m). For scale: 28 mm closures are applied
+    at 1.4-2.4 N*m by hand, and their removal torque is roughly 40-80 % of that (the industry
+    figure for 28 mm closures), about 0.6-1.9 N*m."""
+    grip_torque_range_nm: tuple[float, float] = (C.NOMINAL_GRIP_TORQUE_NM, C.NOMINAL_GRIP_TORQUE_NM)
+    """Torque the right gripper's hold on the cap transmits before the cap slips in it, drawn
+    per episode (N*m; the grip hinge's frictionloss, `assets.scenes`). The default holds at any
+    tested cap friction."""
+    servo_kp_scale_range: tuple[float, float] = (1.0, 1.0)
+    """Factor on the arm servos' kp drawn per episode (kv by its square root, so the damping
+    ratio stays); 1 keeps the model's gains."""
+    latency_steps_range: tuple[int, int] = (0, 0)
+    """Actuation latency drawn per episode, whole control steps in [low, high] (at most
+    `MAX_LATENCY_STEPS`): the arms get the action chosen that many steps earlier (zeros, i.e.
+    hold, before the episode's first)."""
+    action_noise_std: float = 0.0
+    """Gaussian noise std on the (clipped) action the arms get, in action units (off by default)."""
     init_jitter_rad: float = 0.0
     """Uniform jitter on arm joints at reset (off by default)."""
     obs_noise: float = 0.0
@@ -187,16 +209,25 @@ class TaskConfig:
             "init_jitter_rad": self.init_jitter_rad >= 0,
             "obs_noise": self.obs_noise >= 0,
             "ft_noise_n": self.ft_noise_n >= 0,
+            "action_noise_std": self.action_noise_std >= 0,
         }
         for key, ok in checks.items():
             if not ok:
                 raise ValueError(f"task config {key}={getattr(self, key)!r} is out of range")
         if self.mode not in ("dynamic", "kinematic"):
             raise ValueError(f"task config mode={self.mode!r}; expected 'dynamic' or 'kinematic'")
-        for key in ("pitch_range_m_per_rad", "friction_range_nm"):
+        for key in ("pitch_range_m_per_rad", "friction_range_nm", "grip_torque_range_nm"):
             lo, hi = getattr(self, key)
             if not (0 <= lo <= hi) or (key == "pitch_range_m_per_rad" and lo <= 0):
                 raise ValueError(f"task config {key}={(lo, hi)!r}: need 0 < low <= high")
+        lo, hi = self.servo_kp_scale_range
+        if not 0 < lo <= hi <= SERVO_KP_SCALE_MAX:
+            raise ValueError(f"task config servo_kp_scale_range={(lo, hi)!r}: need "
+                             f"0 < low <= high <= {SERVO_KP_SCALE_MAX}")
+        lo, hi = self.latency_steps_range
+        if not (float(lo).is_integer() and float(hi).is_integer() and 0 <= lo <= hi <= MAX_LATENCY_STEPS):
+            raise ValueError(f"task config latency_steps_range={(lo, hi)!r}: need whole control "
+                             f"steps 0 <= low <= high <= {MAX_LATENCY_STEPS}")
 
     @property
     def control_dt_s(self) -> float:
@@ -233,7 +264,16 @@ def make_task_config(**overrides) -> TaskConfig:
     unknown = set(overrides) - allowed
     if unknown:
         raise ValueError(f"unknown task option(s) {sorted(unknown)}; allowed: {sorted(allowed)}")
-    for key in ("pitch_range_m_per_rad", "friction_range_nm"):
+    for key in RANGE_FIELDS:
         if key in overrides:
-            overrides[key] = tuple(float(v) for v in overrides[key])
+            cast = int if key == "latency_steps_range" and all(float(v).is_integer() for v in overrides[key]) else float
+            overrides[key] = tuple(cast(v) for v in overrides[key])
     return TaskConfig(**overrides)
+
+
+RANGE_FIELDS = ("pitch_range_m_per_rad", "friction_range_nm", "grip_torque_range_nm", "servo_kp_scale_range",
+                "latency_steps_range")
+"""The TaskConfig fields that are per-episode (low, high) DR ranges."""
+DR_FIELDS = (*RANGE_FIELDS, "action_noise_std", "obs_noise")
+"""The TaskConfig fields a run may set for itself through `UnscrewEnv.dr_params` (the ranges and
+the two noise stds): they reach the env's reset as data."""

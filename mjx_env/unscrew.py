@@ -4,10 +4,18 @@ Each `step` is Fig. 8: Eq. 2 targets from the current FK poses, the policy's ang
 increments and (with the thread) the right wrist's force; damped-least-squares IK on the arm
 chains' FK and Jacobians (`chain`; joint limits, near-singular targets refused); `n_substeps`
 physics steps (or, in kinematic mode, the IK result applied and the chains' FK read); then the
-Eq. 3 observation and Eq. 5 reward. Everything that varies per world (pitch, friction, noise
-keys) travels in the state, so thousands of worlds `vmap`; `reset(rng, dr)` takes the DR
-ranges as data too (`randomize.DRRanges`, from `dr_params`), so vmapped runs may randomize over
-different ranges.
+Eq. 3 observation and Eq. 5 reward. Everything that varies per world (pitch, cap friction,
+grip torque bound, servo kp factor, latency and its action queue, noise stds and keys) travels
+in the state, so thousands of worlds `vmap`; `reset(rng, dr)` takes the DR ranges as data too
+(`randomize.DRRanges`, from `dr_params`), so vmapped runs may randomize over different ranges.
+
+Actuation, in this order on the policy's action: clipped to [-1, 1], Gaussian noise of
+`info["action_noise_std"]`, then delayed by `info["latency_steps"]` control steps through
+`info["action_queue"]` ([1 + MAX_LATENCY_STEPS, 2], newest first); Eq. 2 turns the delayed
+action into targets. The cap turns with the right gripper through a grip that slips past
+`info["grip_torque"]` (`assets.scenes`); reward and observation stay on the grippers' angles,
+and `info`/`metrics` carry the cap's own turn (`cap_angle_rad`) and the slip (`slip_rad`, the
+grippers' relative angle less the cap's turn; zeros without the bottle).
 """
 
 from __future__ import annotations
@@ -66,6 +74,11 @@ class UnscrewEnv(Env):
         arm_jnt = np.asarray(mj_model.dof_jntid)[self._arm_dof]  # [2, 7]
         self._chains = chain.ArmChains.from_model(mj_model, arm_jnt, self._grasp_site)
         self._actuated_qpos = jnp.asarray(self.ids.actuated_qpos)
+        self._arm_act = np.concatenate([a_l.ctrl, a_r.ctrl])  # [14] the arms' actuators
+        # Servo kp scaling is compiled in only where the config randomizes it: a per-world
+        # model's gains, even scaled by 1, change XLA's fusion of the actuator forces (by about
+        # 1e-6 over a few steps), and with it off the env is bit for bit the one without it.
+        self.servo_dr = tuple(self.cfg.servo_kp_scale_range) != (1.0, 1.0)
 
     # --- brax.envs.Env interface --------------------------------------------------------
     @property
@@ -102,13 +115,28 @@ class UnscrewEnv(Env):
 
     # --- per-world model ----------------------------------------------------------------
     def world_model(self, params: randomize.WorldParams) -> mjx.Model:
-        """The MJX model with this world's pitch and friction (batched under vmap)."""
+        """The MJX model with this world's pitch, cap friction and grip bound (with the thread)
+        and arm servo kp factor (batched under vmap; None fields keep the model's values)."""
         m = self.mjx_model
+        if params.servo_kp_scale is not None:
+            a, kp = self._arm_act, params.servo_kp_scale
+            gain = m.actuator_gainprm.at[a, 0].multiply(kp)
+            bias = m.actuator_biasprm.at[a, 1].multiply(kp).at[a, 2].multiply(jnp.sqrt(kp))
+            m = m.replace(actuator_gainprm=gain, actuator_biasprm=bias)
         if not self.has_thread:
             return m
         eq_data = m.eq_data.at[self.ids.thread_eq, 1].set(1.0 / params.pitch_m_per_rad)
         fric = m.dof_frictionloss.at[self.ids.cap_hinge_dof].set(params.friction_nm)
+        if params.grip_torque_nm is not None:
+            fric = fric.at[self.ids.grip_hinge_dof].set(params.grip_torque_nm)
         return m.replace(eq_data=eq_data, dof_frictionloss=fric)
+
+    def state_world(self, info: dict) -> randomize.WorldParams:
+        """The world draw a state carries (`info`, batched or not); the servo kp factor only
+        where the config randomizes it (`servo_dr`)."""
+        kp = info["servo_kp_scale"] if self.servo_dr else None
+        return randomize.WorldParams(info["pitch"], info["friction"], info["grip_torque"], kp,
+                                     info["latency_steps"], info["action_noise_std"], info["obs_noise_std"])
 
     def _poses(self, d: mjx.Data) -> tuple[jax.Array, jax.Array]:
         """Grasp-frame rotations `[2, 3, 3]` and positions `[2, 3]` (left, right)."""
@@ -120,26 +148,40 @@ class UnscrewEnv(Env):
         f = d.sensordata[a.force_adr : a.force_adr + 3]
         return (d.site_xmat[a.ft_site] @ f)[2]
 
-    def _obs(self, R, p, key):
+    def _obs(self, R, p, key, std):
+        """Eq. 3 plus Gaussian noise of std `std` [] (exactly Eq. 3 at 0)."""
         obs = T.observation(R[0], p[0], R[1], p[1], xp=jnp)
-        if self.cfg.obs_noise > 0:
-            obs = obs + self.cfg.obs_noise * jax.random.normal(key, obs.shape)
-        return obs
+        return obs + std * jax.random.normal(key, obs.shape)
 
-    def dr_params(self, pitch_range_m_per_rad: tuple[float, float] | None = None,
-                  friction_range_nm: tuple[float, float] | None = None) -> randomize.DRRanges:
-        """The `dr` argument of `reset` for these ranges (None keeps the config's range).
+    def dr_params(self, **ranges) -> randomize.DRRanges:
+        """The `dr` argument of `reset` for these ranges and noise stds, keyed by their
+        `TaskConfig` field names (`task.DR_FIELDS`; None or absent keeps the config's value).
 
-        Checked as the `TaskConfig` fields of the same names (a ValueError names the field).
-        Without the thread (`unscrew`) the draws land in `info` but do not change the physics.
+        Checked as those fields (a ValueError names the field). Without the thread (`unscrew`)
+        pitch, friction and grip land in `info` but do not change the physics; in kinematic mode
+        neither does the servo kp factor. A kp range other than (1, 1) needs an env built with
+        one (`servo_dr`), else a ValueError says so.
         """
-        overrides = {k: tuple(float(x) for x in v) for k, v in (
-            ("pitch_range_m_per_rad", pitch_range_m_per_rad),
-            ("friction_range_nm", friction_range_nm)) if v is not None}
+        unknown = sorted(set(ranges) - set(T.DR_FIELDS))
+        if unknown:
+            raise ValueError(f"dr_params got unknown range(s) {unknown}; allowed: {list(T.DR_FIELDS)}")
+        overrides = {k: v for k, v in ranges.items() if v is not None}
+        for k, v in overrides.items():
+            if k in T.RANGE_FIELDS:
+                overrides[k] = tuple(int(x) if k == "latency_steps_range" and float(x).is_integer() else float(x)
+                                     for x in v)
+            else:
+                overrides[k] = float(v)
+        kp = overrides.get("servo_kp_scale_range", (1.0, 1.0))
+        if tuple(kp) != (1.0, 1.0) and not self.servo_dr:
+            raise ValueError(f"dr_params servo_kp_scale_range={kp!r}: this env was built without servo "
+                             f"randomization (its servo_kp_scale_range is (1, 1)), so its step never scales "
+                             f"the servos; build it with servo_kp_scale_range set (e.g. the union of the runs' "
+                             f"ranges)")
         return randomize.config_ranges(dataclasses.replace(self.cfg, **overrides))
 
     def reset(self, rng: jax.Array, dr: randomize.DRRanges | None = None) -> State:
-        """A fresh episode; pitch and friction drawn from `dr` ([2] ranges, e.g. one run's,
+        """A fresh episode; the world (`randomize.WorldParams`) drawn from `dr` (e.g. one run's,
         from `dr_params`) or, when None, from the config's ranges (Brax's trainers)."""
         k_world, k_jit, k_obs, k_next = jax.random.split(rng, 4)
         params = randomize.sample_world(k_world, self.cfg, dr)
@@ -167,11 +209,20 @@ class UnscrewEnv(Env):
             "episode_step": zero,
             "pitch": params.pitch_m_per_rad,
             "friction": params.friction_nm,
+            "grip_torque": params.grip_torque_nm,
+            "servo_kp_scale": params.servo_kp_scale,
+            "latency_steps": params.latency_steps,
+            "action_noise_std": params.action_noise_std,
+            "obs_noise_std": params.obs_noise_std,
+            "action_queue": jnp.zeros((1 + T.MAX_LATENCY_STEPS, T.ACTION_SIZE)),
+            "cap_angle_rad": zero,
+            "slip_rad": zero,
             "rng": k_next,
         }
-        metrics = {"reward_angle": zero, "relative_angle": zero, "success": zero}
-        return State(pipeline_state=d, obs=self._obs(R, p, k_obs), reward=zero, done=zero,
-                     metrics=metrics, info=info)
+        metrics = {"reward_angle": zero, "relative_angle": zero, "success": zero, "cap_angle_rad": zero,
+                   "slip_rad": zero}
+        return State(pipeline_state=d, obs=self._obs(R, p, k_obs, params.obs_noise_std), reward=zero,
+                     done=zero, metrics=metrics, info=info)
 
     def _ik(self, q0: jax.Array, R_t: jax.Array, p_t: jax.Array):
         """DLS IK for both arms from `q0` [2, 7]; returns joint targets `[2, 7]` and singular
@@ -236,19 +287,28 @@ class UnscrewEnv(Env):
         if self.cfg.mode == "kinematic":
             d, R, p = each(self._kinematic_move)(d)
         else:
-            params = randomize.WorldParams(state.info["pitch"], state.info["friction"])
-            d = self._substeps(params, d, batched)
+            d = self._substeps(self.state_world(state.info), d, batched)
             d, R, p = each(self._after_physics)(d)
         return each(self._finish)(state, d, R, p, singular, keys)
 
+    def _actuate(self, info: dict, action: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """The action that reaches Eq. 2 this step [2] and the new action queue: the clipped
+        action plus this world's noise, delayed by its latency (exactly the clipped action when
+        both are off)."""
+        k_act = jax.random.fold_in(info["rng"], 1)  # beside the step's split: that stream stays
+        noisy = jnp.clip(action, -1.0, 1.0) + info["action_noise_std"] * jax.random.normal(k_act, (T.ACTION_SIZE,))
+        queue = jnp.concatenate([noisy[None], info["action_queue"][:-1]])
+        return queue[info["latency_steps"]], queue
+
     def _command(self, state: State, action: jax.Array):
         """Eq. 2's targets, the IK and the arms' new joint commands in `ctrl`: (Data, singular
-        flags [2], the keys of the observation noise and of the next step)."""
+        flags [2], the keys of the observation noise and of the next step, the action queue)."""
         cfg, info = self.cfg, state.info
         d = state.pipeline_state
         k_ft, k_obs, k_next = jax.random.split(info["rng"], 3)
 
-        delta = jnp.clip(action, -1.0, 1.0) * cfg.max_delta_rad
+        applied, queue = self._actuate(info, action)
+        delta = applied * cfg.max_delta_rad
         R_t, p_t = T.desired_pose(info["R0"], info["p0"], info["theta"], delta, xp=jnp)
         if self.has_thread and cfg.force_control:
             f_z = info["force_z"]
@@ -260,7 +320,7 @@ class UnscrewEnv(Env):
         # Refused targets keep the previous command.
         q_prev = d.ctrl[self._arm_ctrl]
         q_cmd = jnp.where(singular[:, None], q_prev, q_t)
-        return d.replace(ctrl=d.ctrl.at[self._arm_ctrl].set(q_cmd)), singular, (k_obs, k_next)
+        return d.replace(ctrl=d.ctrl.at[self._arm_ctrl].set(q_cmd)), singular, (k_obs, k_next, queue)
 
     def _kinematic_move(self, d: mjx.Data):
         """The kinematic mode's move: the arms jump to their commands, the arm chains' FK gives
@@ -284,9 +344,12 @@ class UnscrewEnv(Env):
                 singular: jax.Array, keys) -> State:
         """Eq. 3 observation, Eq. 5 reward, success and step limit, the next state."""
         cfg, info = self.cfg, state.info
-        k_obs, k_next = keys
+        k_obs, k_next, queue = keys
         theta = info["theta"] + T.yaw_increment(info["R"], R, xp=jnp)
         rel = T.relative_angle(theta[0], theta[1])
+        # The cap's turn on the bottle (its hinge points down, as dtheta is signed).
+        cap = d.qpos[self.ids.cap_hinge_qpos] if self.has_thread else jnp.zeros(())
+        slip = rel - cap if self.has_thread else jnp.zeros(())
         reward = T.reward(rel, xp=jnp)
         success = T.success(rel, cfg.success_tol_rad, xp=jnp).astype(jnp.float32)
         steps = info["episode_step"] + 1
@@ -296,9 +359,11 @@ class UnscrewEnv(Env):
             **info, "R": R, "p": p, "theta": theta, "relative_angle": rel, "success": success,
             "truncation": truncation, "singular": singular.astype(jnp.float32),
             "force_z": self._force_z(d) if self.has_thread else info["force_z"],
-            "episode_step": steps, "rng": k_next,
+            "episode_step": steps, "rng": k_next, "action_queue": queue, "cap_angle_rad": cap,
+            "slip_rad": slip,
         }
         # Keep keys that wrappers add (Brax's EpisodeWrapper sums its own into metrics).
-        metrics = {**state.metrics, "reward_angle": reward, "relative_angle": rel, "success": success}
-        return state.replace(pipeline_state=d, obs=self._obs(R, p, k_obs), reward=reward, done=done,
-                             metrics=metrics, info=info)
+        metrics = {**state.metrics, "reward_angle": reward, "relative_angle": rel, "success": success,
+                   "cap_angle_rad": cap, "slip_rad": slip}
+        return state.replace(pipeline_state=d, obs=self._obs(R, p, k_obs, info["obs_noise_std"]), reward=reward,
+                             done=done, metrics=metrics, info=info)
