@@ -47,21 +47,23 @@ _CAP_MASS_KG = 0.005
 # at 1.5 mm/turn): on the bare slide the grip's pull makes the thread soft, and MJX's few float32
 # solver iterations stop short of z = p * theta by several % at low pitch. With 0.1 kg the thread
 # holds within 1 % (tests/test_thread.py), and the screw's dynamics stay: about the hinge the
-# armature adds 0.1 kg * p^2 (5e-8 kg m^2 at 4.5 mm/turn) to the hinge's 1e-3 kg m^2.
+# armature adds 0.1 kg * p^2 (5e-8 kg m^2 at 4.5 mm/turn) to the hinge's 1e-4 kg m^2.
 _CAP_SLIDE_ARMATURE_KG = 0.1
-# The grip body: a small point mass (no geom) whose hinge inertia is the armature, as the cap's.
+# The grip body: a small point mass (no geom) whose hinge inertia is the armature.
 _GRIP_MASS_KG = 0.001
 _GRIP_INERTIA_KG_M2 = 1e-7
 _GRIP_ARMATURE_KG_M2 = 1e-3
-_CAP_HINGE_ARMATURE_KG_M2 = 1e-3
-# The cap's and the grip's frictionloss rows: stiff (impedance 0.999, 8 ms time constant). A
-# friction row holds softly, letting its dof creep at about (1 - d) / d * F / (I * b) rad/s
-# under a torque F (b = 2 / (d * timeconst), I the dof's inertia), so at MuJoCo's defaults
-# (0.9, 20 ms) and 1e-4 kg m^2 both rows creep like dampers well below their bounds and
-# neither the cap friction nor the grip bound is felt; with these rows and 1e-3 kg m^2 each
-# the cap follows a holding grip and stays put under a slipping one (tests/test_grip.py).
+# The cap's and the grip's frictionloss rows: stiff (impedance d = 0.99, the 8 ms time constant
+# MuJoCo allows at the 4 ms step). A friction row holds softly: under a torque F below its bound
+# its dof creeps at about (1 - d) / d * F / (I * b) rad/s (b = 2 / (d * timeconst), I the dof's
+# inertia), so at MuJoCo's defaults (0.9, 20 ms) the cap's 1e-4 kg m^2 hinge creeps like a
+# damper below its bound and neither the cap friction nor the grip bound would be felt. Here a
+# slipping grip still drags the cap by a tenth or so of the grippers' turn (tests/test_grip.py).
+# Stiffer rows (0.999), a heavier cap hinge or a stiffer grip weld leave MJX's few float32 solver
+# iterations unstable when the turn reverses; the grip weld stays at 10 ms and MuJoCo's default
+# impedance, so it gives a little under the torque it carries (part of `slip_rad`).
 _FRICTION_SOLREF = (0.008, 1.0)
-_FRICTION_SOLIMP = (0.999, 0.999, 0.001, 0.5, 2.0)
+_FRICTION_SOLIMP = (0.99, 0.99, 0.001, 0.5, 2.0)
 
 
 def _quat_from_mat(mat: np.ndarray) -> np.ndarray:
@@ -114,8 +116,7 @@ def _add_bottle(parent: mujoco.MjsBody, pos, quat, collide: bool, free: bool) ->
     )
     cap.add_joint(
         name=C.CAP_HINGE_JOINT, type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 0, -1],
-        frictionloss=C.NOMINAL_CAP_FRICTION_NM, damping=0.005, armature=_CAP_HINGE_ARMATURE_KG_M2,
-        solref_friction=_FRICTION_SOLREF, solimp_friction=_FRICTION_SOLIMP,
+        frictionloss=C.NOMINAL_CAP_FRICTION_NM, damping=0.005, armature=1e-4,
     )
     cap.add_geom(
         name=C.CAP_GEOM, type=mujoco.mjtGeom.mjGEOM_CYLINDER,
@@ -137,7 +138,10 @@ def _add_thread(spec: mujoco.MjSpec, pitch_m_per_rad: float) -> None:
 
 def _add_grip(spec: mujoco.MjSpec) -> mujoco.MjsBody:
     """The right gripper's hold on the cap: a body at the cap's frame turning about the cap axis
-    (the hinge points down, as the cap's) with the grip's torque bound as its frictionloss."""
+    (the hinge points down, as the cap's) with the grip's torque bound as its frictionloss; the
+    cap's and the grip's friction rows stiff (`_FRICTION_SOLIMP`)."""
+    cap_hinge = spec.joint(C.CAP_HINGE_JOINT)
+    cap_hinge.solref_friction, cap_hinge.solimp_friction = _FRICTION_SOLREF, _FRICTION_SOLIMP
     grip = spec.body(C.CAP).add_body(name=C.CAP_GRIP, mass=_GRIP_MASS_KG,
                                      inertia=[_GRIP_INERTIA_KG_M2] * 3, explicitinertial=True)
     grip.add_joint(name=C.CAP_GRIP_JOINT, type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 0, -1],

@@ -59,11 +59,16 @@ def test_thread_releases_cap_past_pi_and_cap_lifts_off():
         rel = sim.relative_angle_rad
         if sim.thread_state()["cap_angle_rad"] > sim.cfg.release_angle_rad + 0.05:
             break
+        if sim.thread_state()["thread_engaged"]:
+            last_engaged = sim.thread_state()
         env.step(np.array([0.5, -0.5]) if rel < 3.4 else np.array([0.2, -0.2]))
     st = sim.thread_state()
     assert st["cap_angle_rad"] > np.pi and not st["thread_engaged"]
+    # It rose p * theta on the thread, up to its release near pi (afterwards Eq. 2's last
+    # command, from the loaded wrist, may move the free cap by a millimetre or two).
+    z, theta = last_engaged["cap_z_m"], last_engaged["cap_angle_rad"]
+    assert theta > np.pi - 0.2 and abs(z - sim.pitch_m_per_rad * theta) < 1e-4
     z_before = st["cap_z_m"]
-    assert abs(z_before - sim.pitch_m_per_rad * np.pi) < 1e-3  # it rose p*pi on the thread
     # Lift the right gripper with the cap in its grip.
     right = sim.ids.right
     import mujoco
