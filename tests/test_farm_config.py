@@ -119,3 +119,25 @@ def test_to_dict_is_plain_yaml():
     json.dumps(d)  # only plain types
     assert d["ppo"]["hidden_sizes"] == [64, 64]
     assert d["env_overrides"]["friction_range_nm"] == [0.1, 0.6]
+
+
+def test_per_run_actuation_dr_resolves_per_run_and_is_checked():
+    sets = ["n_runs=2", "grip_torque_ranges_nm=[[0.3, 1.0], [1.0, 2.0]]",
+            "servo_kp_scale_ranges=[[0.5, 1.0], [1.0, 1.5]]", "latency_steps_ranges=[[0, 1], [2, 2]]",
+            "action_noise_stds=[0.0, 0.05]", "obs_noise_stds=[0.002, 0.0]"]
+    cfg = sweep.load_sweep(ROOT / "configs/paper.yaml", sets)
+    assert cfg.latency_steps_ranges == ((0, 1), (2, 2)) and cfg.action_noise_stds == (0.0, 0.05)
+    run1 = sweep.run_dr_ranges(cfg)[1]
+    assert run1 == {"pitch_range_m_per_rad": run1["pitch_range_m_per_rad"], "friction_range_nm": (0.1, 0.6),
+                    "grip_torque_range_nm": (1.0, 2.0), "servo_kp_scale_range": (1.0, 1.5),
+                    "latency_steps_range": (2, 2), "action_noise_std": 0.05, "obs_noise": 0.0}
+    # The env randomizes the servos over the runs' union, so every run's own range reaches it.
+    assert sweep.task_overrides(cfg)["servo_kp_scale_range"] == (0.5, 1.5)
+    assert "servo_kp_scale_range" not in sweep.task_overrides(sweep.load_sweep(ROOT / "configs/paper.yaml"))
+    for bad, match in ((["n_runs=1", "latency_steps_ranges=[[0, 3]]"], "'latency_steps_ranges': run 0: .*<= 2"),
+                       (["n_runs=1", "servo_kp_scale_ranges=[[0.5, 20.0]]"], "'servo_kp_scale_ranges': run 0"),
+                       (["n_runs=1", "grip_torque_ranges_nm=[[0.0, 1.0]]"], "'grip_torque_ranges_nm': run 0: low"),
+                       (["n_runs=2", "action_noise_stds=[0.1]"], "'action_noise_stds': needs one value per run"),
+                       (["n_runs=1", "obs_noise_stds=[-0.1]"], "'obs_noise_stds': run 0: expected a finite")):
+        with pytest.raises(sweep.SweepConfigError, match=match):
+            sweep.load_sweep(ROOT / "configs/paper.yaml", bad)

@@ -10,9 +10,11 @@ here, before any JAX compile: an unknown key, a wrong type or an impossible valu
 
 Runs of one sweep (in the same jitted programs) share the env and every shape, but may differ in
 arrays: per-run learning rates and entropy coefficients (`PPOHParams`), and per-run
-domain-randomization ranges (`pitch_ranges_m_per_rad`, `friction_ranges_nm`), which
-`run_dr_ranges` resolves into keyword arguments of the env's `dr_params`; the farm passes the
-result to every `env.reset` of that run. Without them every run uses `env_overrides`' ranges.
+domain-randomization ranges (`pitch_ranges_m_per_rad`, `friction_ranges_nm`,
+`grip_torque_ranges_nm`, `servo_kp_scale_ranges`, `latency_steps_ranges`) and noise stds
+(`action_noise_stds`, `obs_noise_stds`), which `run_dr_ranges` resolves into keyword arguments of
+the env's `dr_params`; the farm passes the result to every `env.reset` of that run. Without them
+every run uses `env_overrides`' ranges.
 """
 
 from __future__ import annotations
@@ -67,6 +69,21 @@ class SweepConfig:
     friction_ranges_nm: tuple[tuple[float, float], ...] | None = None
     """Per-run cap friction DR ranges [[low, high], ...] (length n_runs, 0 <= low <= high);
     None: every run uses env_overrides' friction_range_nm. Inert on 'unscrew' (no thread)."""
+    grip_torque_ranges_nm: tuple[tuple[float, float], ...] | None = None
+    """Per-run DR ranges of the torque the right gripper's hold on the cap transmits before the
+    cap slips [[low, high], ...] (N*m, 0 < low <= high); None: env_overrides'
+    grip_torque_range_nm. Inert on 'unscrew' (no cap)."""
+    servo_kp_scale_ranges: tuple[tuple[float, float], ...] | None = None
+    """Per-run DR ranges of the arm servos' kp factor [[low, high], ...] (0 < low <= high <= 10);
+    None: env_overrides' servo_kp_scale_range. The env is built randomizing the servos over the
+    runs' union when env_overrides does not already."""
+    latency_steps_ranges: tuple[tuple[int, int], ...] | None = None
+    """Per-run actuation latency ranges in whole control steps [[low, high], ...] (0 <= low <=
+    high <= 2); None: env_overrides' latency_steps_range."""
+    action_noise_stds: tuple[float, ...] | None = None
+    """Per-run Gaussian action noise stds (action units, >= 0); None: env_overrides' action_noise_std."""
+    obs_noise_stds: tuple[float, ...] | None = None
+    """Per-run Gaussian observation noise stds (>= 0); None: env_overrides' obs_noise."""
     out: str = ""
     """Output folder; empty means `results/<name>`."""
 
@@ -116,12 +133,19 @@ _SWEEP_TYPES = {
     "total_timesteps": int, "chunk_updates": int, "ppo": PPOConfig,
     "learning_rates": (tuple, type(None)), "ent_coefs": (tuple, type(None)),
     "pitch_ranges_m_per_rad": (tuple, type(None)), "friction_ranges_nm": (tuple, type(None)),
-    "out": str,
+    "grip_torque_ranges_nm": (tuple, type(None)), "servo_kp_scale_ranges": (tuple, type(None)),
+    "latency_steps_ranges": (tuple, type(None)), "action_noise_stds": (tuple, type(None)),
+    "obs_noise_stds": (tuple, type(None)), "out": str,
 }
 # Per-run DR keys -> the TaskConfig range each run overrides, and the smallest allowed low.
 _RUN_RANGES = {"pitch_ranges_m_per_rad": ("pitch_range_m_per_rad", "> 0"),
-               "friction_ranges_nm": ("friction_range_nm", ">= 0")}
-RUN_RANGE_KEYS = tuple(_RUN_RANGES)  # the sweep keys that give runs their own DR ranges
+               "friction_ranges_nm": ("friction_range_nm", ">= 0"),
+               "grip_torque_ranges_nm": ("grip_torque_range_nm", "> 0"),
+               "servo_kp_scale_ranges": ("servo_kp_scale_range", "> 0"),
+               "latency_steps_ranges": ("latency_steps_range", ">= 0")}
+# Per-run noise keys -> the TaskConfig std each run overrides (one value per run, >= 0).
+_RUN_VALUES = {"action_noise_stds": "action_noise_std", "obs_noise_stds": "obs_noise"}
+RUN_RANGE_KEYS = (*_RUN_RANGES, *_RUN_VALUES)  # the sweep keys that give runs their own DR
 
 
 def _plain(value: Any) -> Any:
@@ -176,6 +200,20 @@ def _check_sweep(cfg: SweepConfig) -> None:
                             f"got {v!r}")
     for name in _RUN_RANGES:
         _check_run_ranges(cfg, name)
+    for name in _RUN_VALUES:
+        _check_run_values(cfg, name)
+
+
+def _check_run_values(cfg: SweepConfig, name: str) -> None:
+    """`name` (a per-run noise key) is None or n_runs finite numbers >= 0."""
+    values = getattr(cfg, name)
+    if values is None:
+        return
+    if len(values) != cfg.n_runs:
+        _fail(name, f"needs one value per run (n_runs={cfg.n_runs}), got {len(values)}")
+    for run, v in enumerate(values):
+        if not _is_number(v) or v < 0:
+            _fail(name, f"run {run}: expected a finite number >= 0, got {v!r}")
 
 
 def _is_number(v: Any) -> bool:
@@ -202,6 +240,10 @@ def _check_run_ranges(cfg: SweepConfig, name: str) -> None:
             _fail(name, f"run {run}: low {lo!r} > high {hi!r}; need low <= high")
         if (bound == "> 0" and lo <= 0) or (bound == ">= 0" and lo < 0):
             _fail(name, f"run {run}: low must be {bound}, got {lo!r}")
+        try:  # the field's own limits (servo factor <= 10, latency in whole steps <= 2, ...)
+            _task_config({**cfg.env_overrides, _RUN_RANGES[name][0]: pair})
+        except (ValueError, TypeError) as e:
+            _fail(name, f"run {run}: {e}")
 
 
 def _task_config(overrides: Mapping[str, Any]):
@@ -211,14 +253,24 @@ def _task_config(overrides: Mapping[str, Any]):
 
 
 def task_overrides(cfg: SweepConfig) -> dict[str, Any]:
-    """`env_overrides` as `mjx_env.make` keyword arguments (ranges as tuples)."""
-    return {k: tuple(v) if isinstance(v, list) else v for k, v in cfg.env_overrides.items()}
+    """`env_overrides` as `mjx_env.make` keyword arguments (ranges as tuples). With per-run servo
+    ranges and no servo randomization in env_overrides, the env randomizes over the runs' union
+    (its step scales the servos only where its config does; each run still draws its own)."""
+    out = {k: tuple(v) if isinstance(v, list) else v for k, v in cfg.env_overrides.items()}
+    own = cfg.servo_kp_scale_ranges
+    if own is not None and tuple(out.get("servo_kp_scale_range", (1.0, 1.0))) == (1.0, 1.0):
+        union = (float(min(lo for lo, _ in own)), float(max(hi for _, hi in own)))
+        if union != (1.0, 1.0):
+            out["servo_kp_scale_range"] = union
+    return out
 
 
 def dr_ranges(cfg: SweepConfig, run: int | None = None) -> dict[str, list[float]]:
-    """Resolved DR ranges (defaults included) of run `run`, for checkpoints: its own from
-    `pitch_ranges_m_per_rad` / `friction_ranges_nm` where set, else the env's; run None: the
-    env's (`env_overrides` and TaskConfig defaults), which a run without its own ranges uses."""
+    """Resolved DR ranges (defaults included) of run `run`, for checkpoints: its own from the
+    per-run keys (`RUN_RANGE_KEYS`) where set, else the env's; run None: the env's
+    (`env_overrides` and TaskConfig defaults), which a run without its own ranges uses. Pitch and
+    friction are always listed; the grip, servo, latency and noise fields only where the sweep
+    sets them per run (a run without them draws the env's)."""
     task = _task_config(cfg.env_overrides)
     out = {"pitch_range_m_per_rad": list(task.pitch_range_m_per_rad),
            "friction_range_nm": list(task.friction_range_nm)}
@@ -228,7 +280,11 @@ def dr_ranges(cfg: SweepConfig, run: int | None = None) -> dict[str, list[float]
         raise IndexError(f"run {run} out of range for n_runs={cfg.n_runs}")
     for name, (field, _) in _RUN_RANGES.items():
         if getattr(cfg, name) is not None:
-            out[field] = [float(v) for v in getattr(cfg, name)[run]]
+            cast = int if field == "latency_steps_range" else float
+            out[field] = [cast(v) for v in getattr(cfg, name)[run]]
+    for name, field in _RUN_VALUES.items():
+        if getattr(cfg, name) is not None:
+            out[field] = float(getattr(cfg, name)[run])
     return out
 
 
@@ -237,7 +293,8 @@ def run_dr_ranges(cfg: SweepConfig) -> list[dict[str, tuple[float, float]]] | No
     fields), or None when the sweep has no per-run ranges (every reset uses the env's own)."""
     if all(getattr(cfg, name) is None for name in _RUN_RANGES):
         return None
-    return [{k: tuple(v) for k, v in dr_ranges(cfg, run).items()} for run in range(cfg.n_runs)]
+    return [{k: tuple(v) if isinstance(v, list) else v for k, v in dr_ranges(cfg, run).items()}
+            for run in range(cfg.n_runs)]
 
 
 def from_dict(values: Mapping[str, Any]) -> SweepConfig:
@@ -263,6 +320,9 @@ def from_dict(values: Mapping[str, Any]) -> SweepConfig:
     for name in _RUN_RANGES:
         if isinstance(values.get(name), list):
             values[name] = tuple(tuple(v) if isinstance(v, list) else v for v in values[name])
+    for name in _RUN_VALUES:
+        if isinstance(values.get(name), list):
+            values[name] = tuple(values[name])
     if values.get("env_overrides") is None:
         values.pop("env_overrides", None)
     return SweepConfig(**values)
