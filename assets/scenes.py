@@ -184,8 +184,8 @@ def unscrew_spec(with_bottle: bool, pitch_m_per_rad: float = C.NOMINAL_PITCH_M_P
     half the physics cost in MJX.
 
     `fuse_static` (lean only) compiles with MuJoCo's `fusestatic`: bodies without joints merge
-    into their parents (49 -> 20 bodies; the F/T and cap-weld bodies stay, the sensors read the
-    same), so MJX's kinematics has fewer bodies to walk. The grasp frames remain as sites
+    into their parents (with the bottle 50 -> 21 bodies; the F/T, cap and grip bodies stay, the
+    sensors read the same), so MJX's kinematics has fewer bodies to walk. The grasp frames remain as sites
     (`ids.ArmIds.grasp_site`); the left one's body is merged into the wrist F/T link.
     """
     if fuse_static and not lean:
