@@ -113,6 +113,42 @@ def test_resume_with_another_process_count_is_refused(sweeps):
     assert stamps() == before
 
 
+def test_two_processes_resume_a_killed_sweep(sweeps, tmp_path):
+    """Both processes killed after a chunk, both restarted with --resume: the sweep ends as the
+    uninterrupted one (chunks of one update here, of four there: the same updates)."""
+    base, _ = sweeps
+    args = ["--set", "total_timesteps=4096", "--set", "chunk_updates=1", "--out", "results/s"]
+    port = _port()
+    procs = [_train(tmp_path / f"p{i}", args, base / "cache", (port, 2, i)) for i in range(2)]
+    try:
+        deadline = time.monotonic() + 600
+        while not (tmp_path / "p0/results/s/status.json").exists():
+            assert all(p.poll() is None for p in procs), [p.stderr.read() for p in procs]
+            assert time.monotonic() < deadline, "no chunk finished in 600 s"
+            time.sleep(0.2)
+    finally:
+        for p in procs:
+            p.kill()
+            p.communicate()
+    done = max(int(r["update"]) for r in _metrics(tmp_path / "p0/results/s/metrics.csv"))
+    assert done < 8, "the sweep finished before the kill"
+    port = _port()
+    resumed = _finish([_train(tmp_path / f"p{i}", [*args, "--resume"], base / "cache", (port, 2, i))
+                       for i in range(2)])
+    for rc, _, err in resumed:
+        assert rc == 0, err[-3000:]
+    assert _files(tmp_path / "p1") == []
+    def rows(folder):
+        return sorted(_metrics(folder / "p0/results/s/metrics.csv"), key=lambda r: (int(r["run"]), int(r["update"])))
+
+    want, got = rows(base), rows(tmp_path)
+    assert [(r["run"], r["update"]) for r in got] == [(r["run"], r["update"]) for r in want]
+    for a, b in zip(want, got, strict=True):
+        for key in a:
+            x, y = float(a[key] or "nan"), float(b[key] or "nan")
+            assert (np.isnan(x) and np.isnan(y)) or np.isclose(x, y, rtol=1e-4, atol=1e-5), (key, a, b)
+
+
 def test_a_killed_process_ends_the_other(tmp_path):
     port = _port()
     args = ["--set", "total_timesteps=400000", "--out", "results/s"]
