@@ -93,13 +93,6 @@ def initialize(environ: Mapping[str, str] = os.environ) -> int:
     return jax.process_count()
 
 
-def process_count() -> int:
-    """Processes of this sweep (1 unless `initialize` joined others)."""
-    import jax
-
-    return jax.process_count()
-
-
 def lost_peer(error: BaseException) -> PeerLostError | None:
     """The PeerLostError for a JAX runtime error that says a peer went away (a collective's
     closed connection, a heartbeat timeout), or None for any other error or on one process."""
