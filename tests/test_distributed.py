@@ -75,15 +75,30 @@ def _metrics(path: pathlib.Path):
     return rows
 
 
+def _assert_metrics_close(want: list[dict], got: list[dict]) -> None:
+    """Row by row, every column within float32 rounding of per-device batches of another size
+    (the tolerance of tests/test_farm_sharding.py); NaN only where NaN."""
+    for a, b in zip(want, got, strict=True):
+        for key in a:
+            x, y = float(a[key] or "nan"), float(b[key] or "nan")
+            assert (np.isnan(x) and np.isnan(y)) or np.isclose(x, y, rtol=1e-4, atol=1e-5), (key, a, b)
+
+
+def _wait_for_a_chunk(procs, folder: pathlib.Path, timeout_s: float = 600) -> None:
+    """Until process 0 has written `folder/results/s/status.json` (its first chunk is done),
+    every process still running."""
+    deadline = time.monotonic() + timeout_s
+    while not (folder / "results/s/status.json").exists():
+        assert all(p.poll() is None for p in procs), [p.stderr.read() for p in procs]
+        assert time.monotonic() < deadline, f"no chunk finished in {timeout_s} s"
+        time.sleep(0.2)
+
+
 def test_two_processes_train_the_one_process_sweep(sweeps):
     base, _ = sweeps
     one, two = _metrics(base / "one/results/s/metrics.csv"), _metrics(base / "p0/results/s/metrics.csv")
     assert len(one) == len(two) > 0 and one[0].keys() == two[0].keys()
-    for a, b in zip(one, two, strict=True):
-        for key in a:
-            x, y = float(a[key] or "nan"), float(b[key] or "nan")
-            # float32 rounding: per-device batches of another size (as tests/test_farm_sharding.py)
-            assert (np.isnan(x) and np.isnan(y)) or np.isclose(x, y, rtol=1e-4, atol=1e-5), (key, a, b)
+    _assert_metrics_close(one, two)
     for run in range(4):
         p1, _ = results.load_run_checkpoint(base / f"one/results/s/checkpoints/run_{run:03d}")
         p2, _ = results.load_run_checkpoint(base / f"p0/results/s/checkpoints/run_{run:03d}")
@@ -121,11 +136,7 @@ def test_two_processes_resume_a_killed_sweep(sweeps, tmp_path):
     port = _port()
     procs = [_train(tmp_path / f"p{i}", args, base / "cache", (port, 2, i)) for i in range(2)]
     try:
-        deadline = time.monotonic() + 600
-        while not (tmp_path / "p0/results/s/status.json").exists():
-            assert all(p.poll() is None for p in procs), [p.stderr.read() for p in procs]
-            assert time.monotonic() < deadline, "no chunk finished in 600 s"
-            time.sleep(0.2)
+        _wait_for_a_chunk(procs, tmp_path / "p0")
     finally:
         for p in procs:
             p.kill()
@@ -138,15 +149,13 @@ def test_two_processes_resume_a_killed_sweep(sweeps, tmp_path):
     for rc, _, err in resumed:
         assert rc == 0, err[-3000:]
     assert _files(tmp_path / "p1") == []
+
     def rows(folder):
         return sorted(_metrics(folder / "p0/results/s/metrics.csv"), key=lambda r: (int(r["run"]), int(r["update"])))
 
     want, got = rows(base), rows(tmp_path)
     assert [(r["run"], r["update"]) for r in got] == [(r["run"], r["update"]) for r in want]
-    for a, b in zip(want, got, strict=True):
-        for key in a:
-            x, y = float(a[key] or "nan"), float(b[key] or "nan")
-            assert (np.isnan(x) and np.isnan(y)) or np.isclose(x, y, rtol=1e-4, atol=1e-5), (key, a, b)
+    _assert_metrics_close(want, got)
 
 
 def test_a_killed_process_ends_the_other(tmp_path):
@@ -155,11 +164,7 @@ def test_a_killed_process_ends_the_other(tmp_path):
     p0 = _train(tmp_path / "p0", args, tmp_path / "cache", (port, 2, 0))
     p1 = _train(tmp_path / "p1", args, tmp_path / "cache", (port, 2, 1))
     try:
-        deadline = time.monotonic() + 600
-        while not (tmp_path / "p0/results/s/status.json").exists():  # a chunk has finished
-            assert p0.poll() is None and p1.poll() is None, (p0.stderr.read(), p1.stderr.read())
-            assert time.monotonic() < deadline, "no chunk finished in 600 s"
-            time.sleep(0.5)
+        _wait_for_a_chunk([p0, p1], tmp_path / "p0")
         p1.send_signal(signal.SIGKILL)
         t0 = time.monotonic()
         _, err = p0.communicate(timeout=LOST_PEER_BOUND_S)
