@@ -154,6 +154,12 @@ def _check_process_count(status: dict[str, Any], path: pathlib.Path) -> None:
             f"with JAX_NUM_PROCESSES={want[0]} (see train/distributed.py) on as many devices")
 
 
+def _fresh_progress(n_runs: int) -> dict[str, np.ndarray]:
+    """The progress a new sweep starts from (state.npz keeps it beside the state)."""
+    return {"updates_done": np.int64(0), "failed": np.zeros(n_runs, bool),
+            "failed_at": np.full(n_runs, -1, np.int64), "best_reward": np.full(n_runs, -np.inf)}
+
+
 def _load_state(farm, path: pathlib.Path, n_runs: int):
     """state.npz read by process 0 and sent to every process (no shared folder needed)."""
     shapes = farm.state_shapes()
@@ -165,8 +171,7 @@ def _load_state(farm, path: pathlib.Path, n_runs: int):
         host_state, saved = R.load_state(path, shapes)
     else:
         host_state = jax.tree_util.tree_map(lambda x: np.zeros(x.shape, x.dtype), shapes)
-        saved = {"updates_done": np.int64(0), "failed": np.zeros(n_runs, bool),
-                 "failed_at": np.zeros(n_runs, np.int64), "best_reward": np.zeros(n_runs)}
+        saved = _fresh_progress(n_runs)  # a placeholder of the same structure, overwritten
     saved = {k: np.asarray(v) for k, v in saved.items()}
     return jax.tree_util.tree_map(np.asarray, multihost_utils.broadcast_one_to_all((host_state, saved)))
 
@@ -213,9 +218,7 @@ def run_sweep(cfg: SweepConfig, *, resume: bool = False, env: Any = None, show_p
             tb_log.drop_after(out / "tb", 0)  # files of an earlier sweep whose first chunk never landed
         farm.start_compile()  # in worker threads, overlapping the init
         state, failed = farm.init_state()
-        progress = {"updates_done": np.int64(0), "failed": np.zeros(cfg.n_runs, bool),
-                    "failed_at": np.full(cfg.n_runs, -1, np.int64),
-                    "best_reward": np.full(cfg.n_runs, -np.inf)}
+        progress = _fresh_progress(cfg.n_runs)
     hparams = cfg.run_hparams()
     spu = cfg.ppo.samples_per_update
     total_steps = cfg.n_updates * spu * cfg.n_runs
