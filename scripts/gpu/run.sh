@@ -27,12 +27,13 @@
 #   study_paper           the DR study trained with every result written (bench farm --results-out),
 #                         cold, no SB3; its metrics, config, status and checkpoints packed into
 #                         $OUT/study_paper_CARD.tgz (the data of Fig. 10 and of `compare`)
-#   study_no_dr           the same for configs/paper_no_dr.yaml (the paper's setting, no DR)
+#   study_nominal         the same for configs/paper_nominal.yaml (same scene, no DR)
+#   study_full_dr         the same for configs/paper_full_dr.yaml (pitch/friction, grip and actuation DR)
 # A row's time limit is ROW_S seconds if set (e.g. farm_paper_S=300), else the default below.
 set -o pipefail
 cd "$(dirname "$0")/../.." || exit 1
 ALL="env farm_paper farm_paper_repeat farm_paper_warm farm_kinematic farm_no_dr farm_paper_autotune0
-farm_paper_par16 farm_paper_cmdbuf profile_chunk study_paper study_no_dr"
+farm_paper_par16 farm_paper_cmdbuf profile_chunk study_paper study_nominal study_full_dr"
 [ $# -eq 0 ] && { sed -n '2,/^set -o/p' "$0" | sed '$d'; exit 2; }
 [ "$1" = all ] && set -- $ALL
 for row in "$@"; do
@@ -110,7 +111,8 @@ for row in "$@"; do
       timeout "$(limit profile_chunk 200)" python3 scripts/gpu/profile_chunk.py configs/paper.yaml \
         "$OUT/profile_chunk_$CARD.json" "${SETS[@]}" 2>&1 | nowarp ;;
     study_paper) study study_paper "$(limit study_paper 240)" paper ;;
-    study_no_dr) study study_no_dr "$(limit study_no_dr 200)" paper_no_dr ;;
+    study_nominal) study study_nominal "$(limit study_nominal 240)" paper_nominal ;;
+    study_full_dr) study study_full_dr "$(limit study_full_dr 240)" paper_full_dr ;;
   esac
   rc=$?
   if [ $rc -ne 0 ]; then echo "$row: failed (exit $rc; 124 = over its time limit)"; status=1; fi
