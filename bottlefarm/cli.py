@@ -123,6 +123,11 @@ def _pipeline(args: argparse.Namespace) -> int:
 
 def _gap(args: argparse.Namespace) -> int:
     rest = list(args.rest)
+    if "--heldout" in rest:
+        rest.remove("--heldout")
+        from bottlefarm.evaluation import heldout
+
+        return heldout.main(rest)
     if "--grid" in rest:
         rest.remove("--grid")
         from bottlefarm.evaluation import robustness
@@ -222,8 +227,9 @@ def build_parser() -> argparse.ArgumentParser:
     q.set_defaults(func=_quickstart)
 
     gp = sub.add_parser("gap", add_help=False,
-                        help="sim-to-real gap (Fig. 11); with --grid the pitch x friction robustness map "
-                             "(`bottlefarm gap --help`, `bottlefarm gap --grid --help`)")
+                        help="sim-to-real gap (Fig. 11); with --grid the pitch x friction robustness map, with "
+                             "--heldout several policies on the real side over held-out conditions "
+                             "(`bottlefarm gap --help`, `gap --grid --help`, `gap --heldout --help`)")
     gp.add_argument("rest", nargs=argparse.REMAINDER)
     gp.set_defaults(func=_gap)
 

@@ -1,0 +1,85 @@
+"""The held-out evaluation on the "real" side (`evaluation.heldout`): per-episode metrics, the
+cells' conditions, the files, resume and refusals."""
+
+import json
+import math
+import types
+
+import numpy as np
+import pytest
+
+from bottlefarm.evaluation import heldout
+from tests.test_pipeline import _opening_policy_zip
+
+
+def _result(dtheta, cap, success=True):
+    n = len(dtheta)
+    return types.SimpleNamespace(relative_angle_rad=np.array(dtheta + [9.0]), cap_angle_rad=np.array(cap + [9.0]),
+                                 lifting=np.array([False] * n + [True]), success=success, failure_kind=None)
+
+
+def test_episode_metrics_by_hand():
+    # The lift row (9 rad) is not part of the unscrew; dtheta passes pi + 0.05 at step 3.
+    m = heldout.episode_metrics(_result([0.0, 1.5, 3.12, 3.25, 3.13], [0.0, 1.4, 3.0, 3.1, 3.03]))
+    assert m["steps_to_goal"] == 2 and m["overshoot"] is True and m["success"] is True
+    assert m["final_error_rad"] == pytest.approx(abs(math.pi - 3.13)) and m["slip_rad"] == pytest.approx(0.10)
+    m = heldout.episode_metrics(_result([0.0, 1.0, 2.0], [0.0, 0.2, 0.3], success=False))
+    assert m["steps_to_goal"] is None and m["overshoot"] is False and m["slip_rad"] == pytest.approx(1.7)
+
+
+def test_cells_vary_two_axes_each_and_reach_outside_training():
+    cells = heldout.make_cells()
+    assert len(cells) == 2 * 16
+    pf = [c for c in cells if c.map == "pitch_friction"]
+    assert {c.conditions["latency_steps"] for c in pf} == {0} and {c.conditions["servo_gain_scale"] for c in pf} == {1}
+    r = cells[-1].realism()
+    assert r.latency_steps == 3 and r.servo_gain_scale == 1.2 and r.friction_range_nm == (0.3, 0.3)
+    dr = {"pitch_mm_per_turn": (2.0, 3.5), "friction_nm": (0.1, 0.6), "latency_steps": (0, 1),
+          "servo_gain_scale": (0.6, 1.2)}
+    held = [c for c in cells if heldout._outside_every_range(c, {"dr": dr})]
+    # every map row or column at an outer value is held out; the inner ones are not
+    assert len(held) == 12 + 12
+    assert not heldout._outside_every_range(heldout.Cell("x", (0, 0), dict(heldout.NOMINAL)), {"dr": dr})
+
+
+@pytest.fixture(scope="module")
+def opening_zip(tmp_path_factory):
+    path = tmp_path_factory.mktemp("heldout") / "policy.zip"
+    _opening_policy_zip(path)
+    return path
+
+
+def test_run_writes_files_resumes_and_refuses(opening_zip, tmp_path):
+    axes = {"pitch_mm_per_turn": (2.7,), "friction_nm": (0.3,), "latency_steps": (0,), "servo_gain_scale": (1.0, 0.5)}
+    res = heldout.run_heldout({"open": opening_zip}, tmp_path, episodes=1, axes=axes, jobs=1, progress=False)
+    lines = (tmp_path / "episodes.jsonl").read_text().splitlines()
+    assert len(lines) == 1 * 1 + 1 * 2  # pitch x friction: 1 cell; latency x servo: 2 cells
+    # the nominal cell opens (the softer-servo cell may not: the point of the map)
+    assert res["maps"]["latency_servo"]["policies"]["open"]["success_rate"][0][0] == 1.0
+    assert res["maps"]["pitch_friction"]["policies"]["open"]["success_rate"] == [[1.0]]
+    s = res["summary"]["open"]["all_cells"]
+    assert s["episodes"] == 3 and s["success_rate"] >= 2 / 3 and s["overshoot_rate"] == 0.0
+    assert abs(s["slip_rad"]) < 0.1
+    for name in heldout.MAPS:
+        assert (tmp_path / f"heldout_{name}.png").stat().st_size > 10_000
+    assert "| open | all | 3 |" in (tmp_path / "heldout.md").read_text()
+    assert json.loads((tmp_path / "heldout.json").read_text())["episodes_per_cell"] == 1
+
+    with pytest.raises(heldout.HeldoutError, match="exists: pass --resume"):
+        heldout.run_heldout({"open": opening_zip}, tmp_path, episodes=1, axes=axes, jobs=1, progress=False)
+    # a torn last line (a kill mid-write) is dropped and its episode run again
+    (tmp_path / "episodes.jsonl").write_text("\n".join(lines[:2]) + '\n{"policy": "op')
+    again = heldout.run_heldout({"open": opening_zip}, tmp_path, episodes=1, axes=axes, jobs=1, resume=True,
+                                progress=False)
+    assert again["summary"]["open"]["all_cells"]["episodes"] == 3
+
+
+@pytest.mark.parametrize("kwargs, words", [
+    ({"episodes": 0}, "--episodes 0"),
+    ({"axes": {**heldout.DEFAULT_AXES, "latency_steps": (0, 1.5)}}, "whole control steps"),
+    ({"axes": {**heldout.DEFAULT_AXES, "gravity": (1.0,)}}, "gravity"),
+])
+def test_refusals_name_the_option(opening_zip, tmp_path, kwargs, words):
+    with pytest.raises(heldout.HeldoutError, match=words):
+        heldout.run_heldout({"open": opening_zip}, tmp_path, **kwargs)
+    assert not (tmp_path / "episodes.jsonl").exists()
