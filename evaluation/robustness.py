@@ -14,7 +14,8 @@ observation noise by default (`DEFAULT_ENV_OVERRIDES`) and the episodes of a cel
 stand-in of `bottlefarm gap`: friction grasps that can slip, Z force control, realism
 defaults), one episode at a time; it writes robustness_real.png / .json.
 
-Per cell: success rate and mean steps to goal (successful episodes). Writes
+Per cell: success rate (Eq. 5 met with the cap itself turned to the goal: a grip that slipped
+meets Eq. 5 without opening anything) and mean steps to goal (successful episodes). Writes
 `<out_dir>/robustness.png` (heatmaps side by side per policy, success on top and steps below,
 each policy's training DR range outlined) and `<out_dir>/robustness.json`.
 
@@ -75,7 +76,8 @@ def make_batched(env_overrides: Mapping[str, Any] | None, width: int):
 def grid_episodes(params, pitch_m_per_rad: np.ndarray, friction_nm: np.ndarray, batched,
                   seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """The deterministic JAX policy on worlds with the given pitch and friction `[N]`:
-    (success `[N]` bool, steps to done `[N]`). Runs `width` worlds at a time (the last chunk
+    (success `[N]` bool: Eq. 5 met and the cap turned to within `success_tol_rad` of pi on the
+    bottle, steps to done `[N]`). Runs `width` worlds at a time (the last chunk
     padded with repeats, so the compiled shapes never change)."""
     import jax
     import jax.numpy as jnp
@@ -97,7 +99,14 @@ def grid_episodes(params, pitch_m_per_rad: np.ndarray, friction_nm: np.ndarray, 
         s = reset(keys[sl])
         s = s.replace(info={**s.info, "pitch": jnp.asarray(pitch_m_per_rad[idx[sl]], jnp.float32),
                             "friction": jnp.asarray(friction_nm[idx[sl]], jnp.float32)})
-        _, succ[sl], steps[sl] = episodes.run_until_done(s, step, lambda o: act(params, o), env.cfg.max_episode_steps)
+        caps: list[np.ndarray] = []
+        _, ok, steps[sl] = episodes.run_until_done(
+            s, step, lambda o: act(params, o), env.cfg.max_episode_steps,
+            on_step=lambda st, rec=caps: rec.append(np.asarray(st.info["cap_angle_rad"], float)))
+        cap_at_done = np.stack(caps, 1)[np.arange(width), np.minimum(steps[sl], len(caps)) - 1]
+        # Eq. 5 is met by the grippers' relative angle; a grip that slipped met it without turning
+        # the cap, so success also needs the cap itself turned to the goal on the bottle.
+        succ[sl] = ok & (cap_at_done >= math.pi - env.cfg.success_tol_rad)
     return succ[:n], steps[:n]
 
 
