@@ -14,7 +14,8 @@
   pull (`_CAP_SLIDE_ARMATURE_KG`). Past the ISBT angle (pi) the env switches the equality off
   and the cap is free to be lifted off.
 - `full_task` (CPU pipeline): bottle standing on a table in front of the robot, arms at home,
-  robot meshes colliding.
+  robot meshes colliding. The cap hinge has the same stiff friction row as in `unscrew_thread`,
+  so a cap tighter than the pads' friction torque stays behind the slipping grippers.
 """
 
 from __future__ import annotations
@@ -93,7 +94,8 @@ def _frame_pose(model: mujoco.MjModel, qpos: np.ndarray, body: str) -> tuple[np.
 
 
 def _add_bottle(parent: mujoco.MjsBody, pos, quat, collide: bool, free: bool) -> mujoco.MjsBody:
-    """Bottle (frame at the body's centre, z up) with the cap on its thread."""
+    """Bottle (frame at the body's centre, z up) with the cap on its thread; the cap hinge's
+    friction row stiff (`_FRICTION_SOLIMP`), so the cap friction is dry friction in every scene."""
     h = C.BOTTLE_BODY_HEIGHT_M / 2
     bottle = parent.add_body(name=C.BOTTLE, pos=pos, quat=quat)
     if free:
@@ -117,6 +119,7 @@ def _add_bottle(parent: mujoco.MjsBody, pos, quat, collide: bool, free: bool) ->
     cap.add_joint(
         name=C.CAP_HINGE_JOINT, type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 0, -1],
         frictionloss=C.NOMINAL_CAP_FRICTION_NM, damping=0.005, armature=1e-4,
+        solref_friction=_FRICTION_SOLREF, solimp_friction=_FRICTION_SOLIMP,
     )
     cap.add_geom(
         name=C.CAP_GEOM, type=mujoco.mjtGeom.mjGEOM_CYLINDER,
@@ -138,10 +141,8 @@ def _add_thread(spec: mujoco.MjSpec, pitch_m_per_rad: float) -> None:
 
 def _add_grip(spec: mujoco.MjSpec) -> mujoco.MjsBody:
     """The right gripper's hold on the cap: a body at the cap's frame turning about the cap axis
-    (the hinge points down, as the cap's) with the grip's torque bound as its frictionloss; the
-    cap's and the grip's friction rows stiff (`_FRICTION_SOLIMP`)."""
-    cap_hinge = spec.joint(C.CAP_HINGE_JOINT)
-    cap_hinge.solref_friction, cap_hinge.solimp_friction = _FRICTION_SOLREF, _FRICTION_SOLIMP
+    (the hinge points down, as the cap's) with the grip's torque bound as its frictionloss and a
+    stiff friction row, as the cap's (`_FRICTION_SOLIMP`)."""
     grip = spec.body(C.CAP).add_body(name=C.CAP_GRIP, mass=_GRIP_MASS_KG,
                                      inertia=[_GRIP_INERTIA_KG_M2] * 3, explicitinertial=True)
     grip.add_joint(name=C.CAP_GRIP_JOINT, type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 0, -1],

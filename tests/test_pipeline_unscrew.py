@@ -170,3 +170,24 @@ def test_sb3_policy_zip_opens_the_cap_without_jax(sb3_zip):
     assert res["bad"] == []
     assert s["success"], s["failure"]
     assert s["unscrew_time_s"] <= PAPER_UNSCREW_S and s["max_cap_slip_rad"] < math.radians(3.0)
+
+
+def test_cap_friction_beyond_the_grasp_makes_the_cap_slip_and_lag():
+    # The cap hinge's friction row is stiff, as in the training scenes: cap friction is dry
+    # friction, so a cap that needs more torque than the pads transmit stays behind the grippers.
+    model, data, h = _world()
+    cap_dof = model.joint(C.CAP_HINGE_JOINT).dofadr[0]
+    np.testing.assert_allclose(model.dof_solimp[cap_dof], scenes._FRICTION_SOLIMP)
+    np.testing.assert_allclose(model.dof_solref[cap_dof], scenes._FRICTION_SOLREF)
+    model.dof_frictionloss[cap_dof] = 2.5 * h.cap_torque_capacity_nm
+    r = unscrew.run_unscrew(model, data, ConstantPolicy([0.5, -0.5]), k_b_n=h.k_b_n)
+    assert not r.success and r.failure_kind == "cap_slip", r.failure
+    assert r.relative_angle_rad[-1] > 0.2
+    assert r.cap_angle_rad[-1] < 0.6 * r.relative_angle_rad[-1], (r.cap_angle_rad[-1], r.relative_angle_rad[-1])
+    # At the nominal friction the cap turns with the grippers (and opens:
+    # test_scripted_policy_opens_the_cap).
+    model, data, h = _world()
+    cfg = unscrew.UnscrewConfig(time_limit_s=1.0)
+    r = unscrew.run_unscrew(model, data, ConstantPolicy([0.5, -0.5]), cfg, k_b_n=h.k_b_n)
+    assert r.failure_kind == "timeout" and r.relative_angle_rad[-1] > 0.5
+    assert r.cap_angle_rad[-1] > 0.95 * r.relative_angle_rad[-1]
