@@ -9,7 +9,8 @@ Each control step (`TaskConfig.control_dt_s`: 25 physics steps of 4 ms, as in tr
    object with that method), clipped to [-1, 1] and scaled by `max_delta_rad` (Eq. 4);
 3. the right gripper's height from the force term: c_z = z_t + K_f (F_z - K_b), F_z the right
    wrist F/T sensor's world-z support force, K_b measured with the gripper under gravity only
-   (`pipeline.grasp.calibrate_k_b`), K_f = `TaskConfig.k_f_m_per_n`;
+   (`pipeline.grasp.calibrate_k_b`), K_f = `TaskConfig.k_f_m_per_n`; F_z low-passed (first
+   order, `UnscrewConfig.force_lowpass_tau_s`), which with K_f makes the discrete loop deadbeat;
 4. new poses `task.desired_pose`: R* = Rz(theta + Delta theta) R0, positions held at the start
    pose but the right z; Pinocchio IK (`pipeline.ik.solve`, seeded at the current joints, no
    random restarts) gives joint targets for the position actuators, ramped over the step. A
@@ -92,14 +93,22 @@ class Realism(Protocol):
 class UnscrewConfig:
     """The unscrew stage's options (the control law's own numbers are in `task`)."""
 
-    task: T.TaskConfig = T.TaskConfig(k_f_m_per_n=-1e-4, release_angle_rad=math.pi - 0.05)
+    task: T.TaskConfig = T.TaskConfig(k_f_m_per_n=-2e-4, release_angle_rad=math.pi - 0.05)
     """Shared task definition: max_delta_rad, n_substeps, timestep_s, release_angle_rad,
-    singular_threshold, and K_f. K_f here is -1e-4 m/N, not the training env's -5e-4: with
-    contact grasps the right arm, cap, thread, bottle and left arm make a stiff closed chain
-    (about 5 kN/m at the wrist), and z_{t+1} = z_t + K_f (F_z - K_b) then overshoots for
-    |K_f| above about 3e-4 (F_z alternated +-25 N and grew at -5e-4). The thread lets go
-    within the training success tolerance (0.05 rad) of pi: a trained policy holds the
-    grippers at dtheta ~ pi and the cap lags them by about a degree."""
+    singular_threshold, and K_f. The thread lets go within the training success tolerance
+    (0.05 rad) of pi: a trained policy holds the grippers at dtheta ~ pi and the cap lags them
+    by about a degree. K_f here is -2e-4 m/N, not the training env's -5e-4, chosen with
+    `force_lowpass_tau_s` from the contact grasps' stiffness: the right arm's servo, cap,
+    thread, bottle and left arm make a closed chain of about k = 5 kN/m from the commanded
+    height to the wrist force within one control step, and z_t is the measured height, which
+    that stiff chain holds still. So one control step maps the low-passed force error f to a
+    new error k K_f f, and with the low-pass (factor a = exp(-dt / tau)) the loop's pole is
+    a + (1 - a) k K_f: about 0 (deadbeat) at -2e-4 m/N and tau = 0.15 s (a = 0.51). Without the
+    low-pass the pole is k K_f itself, negative: F_z alternates about K_b (at -1e-4, pole -0.5,
+    it rang between about -2 and 14 N with a trained policy) and grows for |K_f| > 2 / k."""
+    force_lowpass_tau_s: float = 0.15
+    """Time constant (s) of the first-order low-pass on the F/T reading F_z that Eq. 2 reads;
+    0: none (the raw reading). See `task` for how it and K_f set the loop's pole."""
     ramp_fraction: float = 1.0
     """The joint targets move linearly from the last targets to the IK solution over this
     fraction of the control step, then hold (a joint trajectory, as a robot's controller runs).
@@ -129,6 +138,9 @@ class UnscrewConfig:
         for key in ("time_limit_s", "slip_limit_rad", "slip_limit_m", "lift_time_s"):
             if getattr(self, key) <= 0:
                 raise ValueError(f"unscrew config {key}={getattr(self, key)!r} must be > 0")
+        if not self.force_lowpass_tau_s >= 0:
+            raise ValueError(f"unscrew config force_lowpass_tau_s={self.force_lowpass_tau_s!r}: "
+                             "must be >= 0 s (0: no low-pass)")
         if not 0 <= self.ramp_fraction <= 1:
             raise ValueError(f"unscrew config ramp_fraction={self.ramp_fraction!r} must be in [0, 1]")
         if self.max_refused_steps < 1:
@@ -146,7 +158,7 @@ class UnscrewResult:
     relative_angle_rad: np.ndarray  # theta_left - theta_right (FK)
     action: np.ndarray  # [n, 2] policy output, clipped to [-1, 1] (zeros while lifting)
     delta_rad: np.ndarray  # [n, 2] Delta theta (left, right) commanded (with `realism`: of the action that arrived)
-    force_z_n: np.ndarray  # right wrist world F_z used by Eq. 2 this step
+    force_z_n: np.ndarray  # right wrist world F_z read this step (Eq. 2 reads it low-passed)
     right_z_m: np.ndarray  # right grasp frame z (FK) after the step
     bottle_z_m: np.ndarray  # bottle centre z (simulator) after the step
     cap_angle_rad: np.ndarray  # cap hinge angle on the thread (= relative turn of cap on bottle)
@@ -227,6 +239,7 @@ class UnscrewController:
         self._cap_rel0 = grasp.frame_in(data, self.ids.right.grasp_body, self._cap)
         self._bottle_rel0 = grasp.frame_in(data, self.ids.left.grasp_body, self._bottle)
         self.refused_run = 0
+        self.force_filtered_n: float | None = None  # Eq. 2's low-passed F_z (None before the first reading)
         if cfg.head_tilt_rad is not None:
             data.ctrl[model.actuator(f"{C.HEAD_JOINTS[1]}_pos").id] = cfg.head_tilt_rad
 
@@ -253,6 +266,17 @@ class UnscrewController:
 
     def force_z_n(self) -> float:
         return float(wrist_force_world(self.data, self.ids.right)[2])
+
+    def filter_force(self, force_z_n: float) -> float:
+        """One step of the first-order low-pass (`cfg.force_lowpass_tau_s`) on the F_z reading;
+        the first reading passes through."""
+        tau = self.cfg.force_lowpass_tau_s
+        if self.force_filtered_n is None or tau <= 0:
+            self.force_filtered_n = float(force_z_n)
+        else:
+            a = math.exp(-self.cfg.task.control_dt_s / tau)
+            self.force_filtered_n = a * self.force_filtered_n + (1.0 - a) * float(force_z_n)
+        return self.force_filtered_n
 
     def slips(self) -> tuple[float, float, float, float]:
         """(cap rotation rad, cap displacement m, bottle rotation, bottle displacement) relative
@@ -314,13 +338,14 @@ class UnscrewController:
         applied = action if rz is None else np.asarray(rz.act(action), np.float64).reshape(2)
         delta = applied * tc.max_delta_rad
         f_z = self.force_z_n() if rz is None else float(rz.force(self.force_z_n()))
+        f_eq2 = self.filter_force(f_z)
         q = self.q()
         refused = np.zeros(2, bool)
         ctrl_from = self.data.ctrl.copy()
         for k, side in enumerate(C.SIDES):
             z_t = None
             if side == "right" and tc.force_control:
-                z_t = T.force_z_target(self.p["right"][2], f_z, tc.k_f_m_per_n, self.k_b_n)
+                z_t = T.force_z_target(self.p["right"][2], f_eq2, tc.k_f_m_per_n, self.k_b_n)
             R_t, p_t = T.desired_pose(self.R0[side], self.p0[side], self.theta[side], delta[k], z_t)
             refused[k] = not self._command(side, R_t, p_t, q)
         self.refused_run = self.refused_run + 1 if refused.any() else 0

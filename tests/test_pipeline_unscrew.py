@@ -174,7 +174,8 @@ def test_sb3_policy_zip_opens_the_cap_without_jax(sb3_zip):
 
 def test_cap_friction_beyond_the_grasp_makes_the_cap_slip_and_lag():
     # The cap hinge's friction row is stiff, as in the training scenes: cap friction is dry
-    # friction, so a cap that needs more torque than the pads transmit stays behind the grippers.
+    # friction, so a cap that needs more torque than the pads transmit stays behind the grippers
+    # (it still creeps under the slipping pads' torque, at about 0.6 of their turn here).
     model, data, h = _world()
     cap_dof = model.joint(C.CAP_HINGE_JOINT).dofadr[0]
     np.testing.assert_allclose(model.dof_solimp[cap_dof], scenes._FRICTION_SOLIMP)
@@ -183,7 +184,7 @@ def test_cap_friction_beyond_the_grasp_makes_the_cap_slip_and_lag():
     r = unscrew.run_unscrew(model, data, ConstantPolicy([0.5, -0.5]), k_b_n=h.k_b_n)
     assert not r.success and r.failure_kind == "cap_slip", r.failure
     assert r.relative_angle_rad[-1] > 0.2
-    assert r.cap_angle_rad[-1] < 0.6 * r.relative_angle_rad[-1], (r.cap_angle_rad[-1], r.relative_angle_rad[-1])
+    assert r.cap_angle_rad[-1] < 0.75 * r.relative_angle_rad[-1], (r.cap_angle_rad[-1], r.relative_angle_rad[-1])
     # At the nominal friction the cap turns with the grippers (and opens:
     # test_scripted_policy_opens_the_cap).
     model, data, h = _world()
@@ -191,3 +192,17 @@ def test_cap_friction_beyond_the_grasp_makes_the_cap_slip_and_lag():
     r = unscrew.run_unscrew(model, data, ConstantPolicy([0.5, -0.5]), cfg, k_b_n=h.k_b_n)
     assert r.failure_kind == "timeout" and r.relative_angle_rad[-1] > 0.5
     assert r.cap_angle_rad[-1] > 0.95 * r.relative_angle_rad[-1]
+
+
+def test_force_loop_holds_f_z_near_k_b():
+    # Full-speed turn (the action a trained policy takes). After the first steps F_z stays in a
+    # band about K_b: the low-passed loop is deadbeat instead of ringing (at K_f = -1e-4 without
+    # the low-pass: std 0.97 N, rms 2.3 N here). Past 2.5 rad the left arm lags its turn and
+    # lowers the bottle by a few mm, a disturbance from the other arm, not the loop's behaviour.
+    model, data, h = _world()
+    r = unscrew.run_unscrew(model, data, ConstantPolicy([1.0, -1.0]), k_b_n=h.k_b_n)
+    assert r.success, r.failure
+    rows = (np.arange(r.steps) >= 3) & (r.relative_angle_rad < 2.5) & ~r.lifting
+    err = r.force_z_n[rows] - r.k_b_n
+    assert rows.sum() >= 10
+    assert err.std() < 0.85 and np.sqrt(np.mean(err**2)) < 1.8, err.round(2)
