@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import dataclasses
+import hashlib
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -51,7 +52,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from bottlefarm.train import ppo, rollout
+from bottlefarm.train import cache, ppo, rollout
+from bottlefarm.train.cache import ProgramCache
 from bottlefarm.train.config import PPOHParams
 from bottlefarm.train.sweep import RUN_RANGE_KEYS, SweepConfig, run_dr_ranges, task_overrides
 
@@ -91,6 +93,11 @@ class Farm:
     `start_compile`'s workers build them (shared by the cached copies of this farm)."""
     compiled_init: dict = dataclasses.field(default_factory=dict)
     """The compiled init program, once `init_state` has built it (shared likewise)."""
+    programs: ProgramCache | None = None
+    """The program cache (`train.cache`) the three programs are traced through, or None (off,
+    a given env, or several processes): then each is traced and lowered from its jit."""
+    donate: bool = False
+    """`collect` and `learn` donate their state's buffers (not on a CPU, which cannot)."""
 
     def slot_runs(self) -> np.ndarray:
         """The run each slot trains [S]: 0..n_runs-1, then copies of the last run."""
@@ -130,9 +137,10 @@ class Farm:
         there): it is small and runs once, so its compile stays off the accelerator's compiler,
         which is busy with the chunk (`start_compile`), and the initial values do not depend
         on the accelerator."""
-        inputs = jax.device_put(self.run_inputs(), host_device())
+        inputs = self.host_inputs()
         if "init" not in self.compiled_init:
-            self.compiled_init["init"] = self.init_fn.lower(*inputs).compile(HOST_COMPILER_OPTIONS)
+            init = self.init_fn if self.programs is None else self.programs.jitted("init", self.init_fn, inputs, "cpu")
+            self.compiled_init["init"] = init.lower(*inputs).compile(HOST_COMPILER_OPTIONS)
         state = self.compiled_init["init"](*inputs)  # on this process's own CPU: not a global array
         state = jax.tree_util.tree_map(np.asarray, jax.device_get(state))
         return self.shard(state), self.shard(np.zeros((self.n_slots,), bool))
@@ -145,8 +153,15 @@ class Farm:
         compact = getattr(self.env, "checkpoint_state", None)
         return host if compact is None else host.replace(env_state=compact(host.env_state))
 
+    def host_inputs(self) -> tuple[jax.Array, PPOHParams, Any]:
+        """`run_inputs()` on the host CPU (`host_device`), where the init program runs."""
+        return jax.device_put(self.run_inputs(), host_device())
+
     def state_shapes(self) -> ppo.TrainState:
-        """The TrainState [S] as ShapeDtypeStructs (no compile), e.g. to restore a checkpoint."""
+        """The TrainState [S] as ShapeDtypeStructs (no compile), e.g. to restore a checkpoint;
+        from the program cache's init entry where there is one (no trace on a hit)."""
+        if self.programs is not None:
+            return self.programs.out_shapes("init", self.init_fn, self.host_inputs(), "cpu")
         return jax.eval_shape(self.init_fn, *self.run_inputs())
 
     def shard(self, tree: Any) -> Any:
@@ -185,16 +200,28 @@ class Farm:
         cpu = self.sharding.mesh.devices.flat[0].platform == "cpu"
         return HOST_COMPILER_OPTIONS if cpu else None
 
+    def chunk_program(self, name: str, fn: Callable, args: Sequence[Any]) -> Callable:
+        """`fn` (`collect_fn` or `learn_fn`), or its exported copy from the program cache,
+        jitted with the farm's output sharding and donation."""
+        if self.programs is None:
+            return fn
+        cpu = self.sharding.mesh.devices.flat[0].platform == "cpu"
+        platform = "cpu" if cpu else jax.export.default_export_platform()
+        return self.programs.jitted(name, fn, args, platform, out_shardings=self.sharding,
+                                    donate_argnums=(0,) if self.donate else ())
+
     def lower_collect(self) -> Any:
         """`collect` lowered for the state's shapes ('runs' sharded)."""
-        return self.collect_fn.lower(self.input_shapes()[0])
+        state = self.input_shapes()[0]
+        return self.chunk_program("collect", self.collect_fn, (state,)).lower(state)
 
     def lower_learn(self, collect: Any) -> Any:
         """`learn` lowered for what the lowered `collect` returns (its shapes, 'runs' sharded)."""
         state, batch, _ = jax.tree_util.tree_map(
             lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=self.sharding),
             collect.out_info)
-        return self.learn_fn.lower(state, batch, self.input_shapes()[1])
+        args = (state, batch, self.input_shapes()[1])
+        return self.chunk_program("learn", self.learn_fn, args).lower(*args)
 
     def compile(self) -> float:
         """Compile `collect` and `learn` (once per farm, from its shapes: they serve every
@@ -270,14 +297,15 @@ def build_farm(cfg: SweepConfig, env: Any = None,
                devices: Sequence[jax.Device] | None = None) -> Farm:
     """The farm for `cfg` (env from `mjx_env.make(cfg.env, **cfg.env_overrides)` unless given).
 
-    Farms are cached per (env, PPO config, slots, devices, per-run env ranges or not), so
+    Farms are cached per (env, PPO config, slots, devices, per-run env ranges or not, program
+    cache folder), so
     sweeps of the same shapes in one process (tests, resume) reuse the compiled programs; only
     the per-run inputs differ.
     """
     devices = tuple(devices) if devices is not None else tuple(jax.devices())
     n_slots = math.ceil(cfg.n_runs / len(devices)) * len(devices)
     env_key = id(env) if env is not None else (cfg.env, repr(sorted(task_overrides(cfg).items())))
-    key = (env_key, cfg.ppo, n_slots, devices, run_dr_ranges(cfg) is not None)
+    key = (env_key, cfg.ppo, n_slots, devices, run_dr_ranges(cfg) is not None, cache.cache_folder())
     if key in _CACHE:
         return dataclasses.replace(_CACHE[key], cfg=cfg)
     if env is None:
@@ -288,7 +316,8 @@ def build_farm(cfg: SweepConfig, env: Any = None,
     train = ppo.make_train(cfg.ppo, env, step_envs=rollout.flat_runs_step(env))
     donate = devices[0].platform != "cpu"  # CPU buffers cannot be donated
     farm = Farm(
-        cfg=cfg, env=env, sharding=sharding, n_slots=n_slots,
+        cfg=cfg, env=env, sharding=sharding, n_slots=n_slots, donate=donate,
+        programs=None if env_key == id(env) else program_cache(cfg, env, n_slots, devices),
         # Init runs once on the host CPU and is then sharded (see `Farm.init_state`).
         init_fn=jax.jit(jax.vmap(train.init)),
         collect_fn=jax.jit(jax.vmap(train.collect), out_shardings=sharding,
@@ -302,6 +331,34 @@ def build_farm(cfg: SweepConfig, env: Any = None,
     )
     _CACHE[key] = farm
     return farm
+
+
+def program_cache(cfg: SweepConfig, env: Any, n_slots: int, devices: Sequence[jax.Device]) -> ProgramCache | None:
+    """The program cache of this sweep's programs (`train.cache`), keyed by the project's code,
+    the scene, the sweep fields that shape the programs, the versions and the devices; None
+    when the cache is off or several processes share the sweep (each would write its own
+    copy of the exported programs into one folder)."""
+    folder = cache.cache_folder()
+    if folder is None or jax.process_count() > 1:
+        return None
+    return cache.ProgramCache(folder, cache.program_key(program_key_parts(cfg, env, n_slots, devices)))
+
+
+def program_key_parts(cfg: SweepConfig, env: Any, n_slots: int, devices: Sequence[jax.Device]) -> dict[str, Any]:
+    """What the farm's programs are traced from (`train.cache` hashes it into the key)."""
+    return {"source": cache.source_digest(), "scene": hashlib.sha256(_model_bytes(env.mj_model)).hexdigest(),
+            "env": cfg.env, "overrides": sorted(task_overrides(cfg).items()), "ppo": cfg.ppo,
+            "n_slots": n_slots, "env_params": run_dr_ranges(cfg) is not None,
+            "versions": cache.versions(), "devices": cache.devices_key(devices)}
+
+
+def _model_bytes(mj_model: Any) -> bytes:
+    """The compiled MjModel as `mujoco.mj_saveModel` writes it (the scene the env steps)."""
+    import mujoco
+
+    buffer = np.empty(mujoco.mj_sizeModel(mj_model), np.uint8)
+    mujoco.mj_saveModel(mj_model, None, buffer)
+    return buffer.tobytes()
 
 
 def is_writer() -> bool:
