@@ -10,6 +10,12 @@ nothing is written but the JSON. SB3: PPO with the same hyperparameters on the C
 and once as `--sb3-procs` processes at the same time (default one per CPU core, one torch
 thread each), each for `--sb3-steps` env steps; rates are extrapolated to the study's
 runs x timesteps. Writes JSON (default `results/bench/farm.json`).
+
+The physics floor (`bench.floor`), measured in the same process right after the study: the
+study's physics steps (`physics_steps` = runs x env steps per run x n_substeps) over bare
+`mjx.step`'s rate (`bare_rate_steps_per_s`) at the width one program steps (slots x envs per
+run, sharded as the runs), `floor_s` = physics_steps / bare rate, and `ratio` = the study's cold
+wall-clock (`wall_s`, compiles included) / floor_s.
 """
 
 from __future__ import annotations
@@ -54,17 +60,30 @@ def time_farm(cfg: SweepConfig) -> dict[str, Any]:
     train_s = time.perf_counter() - t_train
     steps = cfg.n_runs * cfg.n_updates * cfg.ppo.samples_per_update
     final = F.to_host(metrics, cfg.n_runs)["rollout/ep_rew_mean"][:, -1]
+    wall_s = init_s + compile_s + train_s
     return {
         "n_runs": cfg.n_runs, "n_slots": farm.n_slots, "timesteps_per_run": cfg.total_timesteps,
         "n_updates": cfg.n_updates, "chunk_updates": cfg.chunk_updates,
         "env_steps": steps, "init_s": init_s, "build_s": build_s,
         "init_program_s": init_s - build_s, "compile_s": compile_s, "train_s": train_s,
-        "wall_s": init_s + compile_s + train_s, "chunk_s": chunk_s,
+        "wall_s": wall_s, "chunk_s": chunk_s,
         "env_steps_per_s": steps / train_s,
         "final_ep_rew_mean": float(np.nanmean(final)), "failed_runs": int(np.sum(
             F.to_host(failed, cfg.n_runs))),
-        **_devices(),
+        **_floor(farm, steps, wall_s), **_devices(),
     }
+
+
+def _floor(farm, env_steps: int, wall_s: float) -> dict[str, Any]:
+    """The study's physics floor and ratio (`bench.floor`), bare `mjx.step` timed at the farm's
+    width (slots x envs per run) on its env's model, sharded over the runs' devices."""
+    from bottlefarm.bench import floor
+
+    width = farm.n_slots * farm.cfg.ppo.n_envs
+    bare = floor.bare_rate(farm.env, width, farm.sharding)  # the 'runs' mesh over the leading axis
+    return {**floor.floor(env_steps * farm.env.cfg.n_substeps, bare["bare_rate_steps_per_s"], wall_s),
+            "n_substeps": farm.env.cfg.n_substeps, "bare_worlds": width,
+            **{k: v for k, v in bare.items() if k != "bare_rate_steps_per_s"}}
 
 
 def _devices() -> dict[str, Any]:
@@ -78,6 +97,7 @@ def _devices() -> dict[str, Any]:
 def train_farm(cfg: SweepConfig) -> dict[str, Any]:
     """`bottlefarm train` of the sweep into `cfg.out_dir` (metrics, checkpoints), timed from
     its status.json: the same programs as `time_farm`, plus the per-chunk result writes."""
+    from bottlefarm.train import farm as F
     from bottlefarm.train.loop import run_sweep
 
     status = run_sweep(cfg)
@@ -90,7 +110,7 @@ def train_farm(cfg: SweepConfig) -> dict[str, Any]:
         "train_s": call["train_s"], "wall_s": call["wall_s"], "env_steps_per_s": steps / call["train_s"],
         "final_ep_rew_mean": float(np.mean(final)) if final else float("nan"),
         "failed_runs": len(status["failed_runs"]), "results": str(cfg.out_dir),
-        **_devices(),
+        **_floor(F.build_farm(cfg), steps, call["wall_s"]), **_devices(),
     }
 
 
@@ -173,6 +193,9 @@ def main(config: str = "configs/paper.yaml", sets: Sequence[str] = (), runs: int
     farm = train_farm(cfg) if results_out is not None else time_farm(cfg)
     print(f"  compile {farm['compile_s']:.1f}s, wall {farm['wall_s']:.1f}s, train "
           f"{farm['train_s']:.1f}s, {farm['env_steps_per_s']:.0f} env steps/s", flush=True)
+    print(f"  physics floor {farm['floor_s']:.2f}s ({farm['physics_steps']} physics steps at bare mjx.step "
+          f"{farm['bare_rate_steps_per_s']:.0f} steps/s, {farm['bare_worlds']} worlds); wall / floor "
+          f"{farm['ratio']:.1f}", flush=True)
     result = {
         "benchmark": "farm", "config": str(config), "sets": sets, "sweep": cfg.to_dict(),
         "host": platform.node(), "cpu_count": os.cpu_count(), "farm": farm,
