@@ -282,7 +282,9 @@ def enable_compile_cache() -> str | None:
     """JAX's persistent compilation cache for every subcommand (set before JAX is imported), so
     a rerun of the same sweep, benchmark or evaluation skips its compiles. Folder:
     `$BOTTLEFARM_JAX_CACHE`, default `~/.cache/bottlefarm/jax`; `BOTTLEFARM_JAX_CACHE=off` disables it, and an explicit
-    `JAX_COMPILATION_CACHE_DIR` wins. Returns the folder in use (None: off)."""
+    `JAX_COMPILATION_CACHE_DIR` wins. The farm's program cache (`train.cache`: its traced and
+    lowered programs) sits beside it, `<folder>_programs`, unless `BOTTLEFARM_PROGRAM_CACHE`
+    names another folder or `off`. Returns the folder in use (None: off)."""
     if "JAX_COMPILATION_CACHE_DIR" in os.environ:
         return os.environ["JAX_COMPILATION_CACHE_DIR"] or None
     folder = os.environ.get("BOTTLEFARM_JAX_CACHE", os.path.expanduser("~/.cache/bottlefarm/jax"))

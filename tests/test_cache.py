@@ -109,3 +109,46 @@ def test_sweep_bit_identical_off_miss_hit(tmp_path, monkeypatch):
         for key, value in off.items():
             np.testing.assert_array_equal(other[key], value, err_msg=f"{label}: {key}")
         assert_same_state(tmp_path / "off", tmp_path / label)
+
+
+SHARDED = r"""
+import dataclasses, sys
+import jax, numpy as np
+from tests.toy_env import ReachEnv
+from bottlefarm.train import cache, farm as F, sweep
+
+assert len(jax.devices()) == 2, jax.devices()
+cfg = sweep.from_dict(dict(n_runs=3, total_timesteps=1024, chunk_updates=2,
+                           ppo=dict(n_envs=4, n_steps=32, n_epochs=2, batch_size=64)))
+plain = F.build_farm(cfg, env=ReachEnv())
+out = {}
+for label in ("off", "miss", "hit"):
+    programs = None if label == "off" else cache.ProgramCache(sys.argv[1], "key")
+    farm = dataclasses.replace(plain, programs=programs, compiled={}, compiled_init={})
+    state, failed = farm.init_state()
+    state, failed, metrics = farm.chunk(state, failed, 2)
+    assert len(jax.tree_util.tree_leaves(state.params)[0].sharding.device_set) == 2
+    out[label] = F.to_host((state, metrics), cfg.n_runs)
+    if programs is not None:
+        assert sorted(programs.misses if label == "miss" else programs.hits) == ["collect", "init", "learn"]
+for label in ("miss", "hit"):
+    for a, b in zip(jax.tree_util.tree_leaves(out["off"]), jax.tree_util.tree_leaves(out[label]), strict=True):
+        np.testing.assert_array_equal(a, b)
+print("SHARDED-OK")
+"""
+
+
+def test_exported_programs_serve_a_sharded_farm(tmp_path):
+    """The runs axis over 2 CPU devices (toy env): exported programs keep the farm's sharding
+    and train to the bits of the farm's own jits, on a miss and on a hit."""
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ)
+    env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2 "
+                        "--xla_cpu_enable_concurrency_optimized_scheduler=false").strip()
+    env["PYTHONPATH"] = os.pathsep.join([str(ROOT), str(ROOT / "tests"), env.get("PYTHONPATH", "")])
+    out = subprocess.run([sys.executable, "-c", SHARDED, str(tmp_path / "programs")], cwd=ROOT, env=env,
+                         capture_output=True, text=True, timeout=300)
+    assert "SHARDED-OK" in out.stdout, out.stdout[-3000:] + out.stderr[-6000:]

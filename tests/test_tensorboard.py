@@ -58,3 +58,14 @@ def test_resume_drops_the_lost_chunk_and_backfills_old_sweeps(tmp_path):
         kl = [(int(r["env_steps"]), float(np.float32(r["train/approx_kl"])))
               for r in csv.DictReader(f) if r["run"] == "0" and int(r["update"]) <= 3]
     assert read_scalars(old / "tb" / "run_000")["train/approx_kl"] == kl
+
+
+def test_tensorboardx_import_leaves_unused_modules_out():
+    """tb_log.tensorboardx() imports tensorboardX without torch, boto3 or google-cloud-storage."""
+    import subprocess
+    import sys
+
+    code = ("import sys; from bottlefarm.train import tb_log; tb_log.tensorboardx(); "
+            "print(sorted(m for m in tb_log.UNUSED_BY_TENSORBOARDX if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]", out.stderr

@@ -159,10 +159,12 @@ class Farm:
 
     def state_shapes(self) -> ppo.TrainState:
         """The TrainState [S] as ShapeDtypeStructs (no compile), e.g. to restore a checkpoint;
-        from the program cache's init entry where there is one (no trace on a hit)."""
+        from the program cache's init entry where there is one (no trace on a hit). The inputs
+        are the init's own (on the host CPU), so the init's lowering reuses this trace."""
+        inputs = self.host_inputs()
         if self.programs is not None:
-            return self.programs.out_shapes("init", self.init_fn, self.host_inputs(), "cpu")
-        return jax.eval_shape(self.init_fn, *self.run_inputs())
+            return self.programs.out_shapes("init", self.init_fn, inputs, "cpu")
+        return jax.eval_shape(self.init_fn, *inputs)
 
     def shard(self, tree: Any) -> Any:
         """Host arrays with a leading [S] axis -> global arrays sharded over 'runs'."""

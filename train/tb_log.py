@@ -34,22 +34,32 @@ NOT_IN_TENSORBOARD = ("run", "update", "env_steps", "failed", "time/total_timest
 _SUFFIX = re.compile(r"\.updates_(\d+)$")
 
 
-def tensorboardx() -> Any:
-    """The `tensorboardX` module, imported without torch where torch is not loaded yet.
+UNUSED_BY_TENSORBOARDX = ("torch", "boto3", "google.cloud.storage")
+"""Modules tensorboardX imports where installed but the farm never needs: torch (to accept torch
+tensors; the farm logs Python floats), boto3 and google-cloud-storage (for s3:// and gs://
+log folders; the farm writes a local folder)."""
 
-    tensorboardX's writer imports torch whenever it is installed (SB3 installs it), only to
-    accept torch tensors; the farm logs Python floats and never calls torch, so a training
-    process would load that whole library (hundreds of MB) for nothing. While tensorboardX
-    imports, `sys.modules["torch"] = None` makes its `import torch` fail as if torch were absent
-    (the case tensorboardX handles); the entry is removed afterwards, so a later `import torch`
-    works as usual.
+
+def tensorboardx() -> Any:
+    """The `tensorboardX` module, imported without the modules of `UNUSED_BY_TENSORBOARDX` that
+    are not loaded yet.
+
+    tensorboardX's writer imports torch whenever it is installed (SB3 installs it), and its
+    record writer boto3 and google-cloud-storage, so a training process would load those
+    libraries (torch alone is hundreds of MB) for nothing. While tensorboardX imports,
+    `sys.modules[name] = None` makes each such `import` fail as if the module were absent (the
+    case tensorboardX handles); the entries are removed afterwards, so a later import works as
+    usual.
     """
-    if "tensorboardX" not in sys.modules and "torch" not in sys.modules:
-        sys.modules["torch"] = None  # type: ignore[assignment]
+    if "tensorboardX" not in sys.modules:
+        blocked = [name for name in UNUSED_BY_TENSORBOARDX if name not in sys.modules]
+        for name in blocked:
+            sys.modules[name] = None  # type: ignore[assignment]
         try:
             import tensorboardX
         finally:
-            del sys.modules["torch"]
+            for name in blocked:
+                del sys.modules[name]
     import tensorboardX
     import tensorboardX.proto.summary_pb2
 
