@@ -43,6 +43,7 @@ import concurrent.futures as cf
 import dataclasses
 import hashlib
 import math
+import threading
 import time
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -58,6 +59,7 @@ from bottlefarm.train.config import PPOHParams
 from bottlefarm.train.sweep import RUN_RANGE_KEYS, SweepConfig, run_dr_ranges, task_overrides
 
 MESH_AXIS = "runs"
+_INIT_TRACE_LOCK = threading.Lock()
 
 HOST_COMPILER_OPTIONS = {"xla_backend_optimization_level": 1}
 """XLA options of the programs compiled for a CPU: the init (always on the host CPU) and, on a
@@ -139,8 +141,7 @@ class Farm:
         on the accelerator."""
         inputs = self.host_inputs()
         if "init" not in self.compiled_init:
-            init = self.init_fn if self.programs is None else self.programs.jitted("init", self.init_fn, inputs, "cpu")
-            self.compiled_init["init"] = init.lower(*inputs).compile(HOST_COMPILER_OPTIONS)
+            self.compiled_init["init"] = self.traced_init().lower().compile(HOST_COMPILER_OPTIONS)
         state = self.compiled_init["init"](*inputs)  # on this process's own CPU: not a global array
         state = jax.tree_util.tree_map(np.asarray, jax.device_get(state))
         return self.shard(state), self.shard(np.zeros((self.n_slots,), bool))
@@ -157,14 +158,25 @@ class Farm:
         """`run_inputs()` on the host CPU (`host_device`), where the init program runs."""
         return jax.device_put(self.run_inputs(), host_device())
 
+    def traced_init(self) -> Any:
+        """The init program (or its exported copy) traced for `host_inputs()`, once per farm
+        and its copies: the compile workers' `state_shapes` and `init_state`'s lowering run at
+        the same time and share this trace (a lock keeps the second from tracing again)."""
+        with _INIT_TRACE_LOCK:
+            if "traced" not in self.compiled_init:
+                inputs = self.host_inputs()
+                init = self.init_fn if self.programs is None else self.programs.jitted(
+                    "init", self.init_fn, inputs, "cpu")
+                self.compiled_init["traced"] = init.trace(*inputs)
+            return self.compiled_init["traced"]
+
     def state_shapes(self) -> ppo.TrainState:
         """The TrainState [S] as ShapeDtypeStructs (no compile), e.g. to restore a checkpoint;
-        from the program cache's init entry where there is one (no trace on a hit). The inputs
-        are the init's own (on the host CPU), so the init's lowering reuses this trace."""
-        inputs = self.host_inputs()
+        from the program cache's init entry where there is one (no trace on a hit)."""
         if self.programs is not None:
-            return self.programs.out_shapes("init", self.init_fn, inputs, "cpu")
-        return jax.eval_shape(self.init_fn, *inputs)
+            return self.programs.out_shapes("init", self.init_fn, self.host_inputs(), "cpu")
+        return jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype),
+                                      self.traced_init().out_info)
 
     def shard(self, tree: Any) -> Any:
         """Host arrays with a leading [S] axis -> global arrays sharded over 'runs'."""
