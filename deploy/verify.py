@@ -31,16 +31,17 @@ def rollout_observations(policy_fn, scene: str, overrides: dict, episodes: int =
 
 
 def jax_outputs(params, obs: np.ndarray, low: float, high: float) -> dict[str, np.ndarray]:
-    import jax.numpy as jnp
+    """The farm policy's clipped mean action, value and log-std on `obs` [n, obs_size], as one
+    jitted program (op by op, each dense layer's matmul, add and tanh would compile its own)."""
+    import jax
 
     from bottlefarm.train import networks
 
-    p = {k: v for k, v in params.items()}
-    mean = np.asarray(networks.policy_mean(p, jnp.asarray(obs)))
+    mean, value = jax.jit(lambda p, o: (networks.policy_mean(p, o), networks.value(p, o)))(params, obs)
     return {
-        "action": np.clip(mean, low, high),
-        "value": np.asarray(networks.value(p, jnp.asarray(obs))).reshape(-1),
-        "log_std": np.asarray(p["log_std"]),
+        "action": np.clip(np.asarray(mean), low, high),
+        "value": np.asarray(value).reshape(-1),
+        "log_std": np.asarray(params["log_std"]),
     }
 
 

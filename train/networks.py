@@ -193,8 +193,8 @@ def from_sb3_state_dict(state_dict: Mapping[str, Any]) -> Params:
         )
     flat: dict[str, jax.Array] = {}
     for path, leaf in state_dict.items():
-        array = jnp.asarray(np.asarray(leaf, dtype=np.float32))
-        if path.endswith(".weight"):
-            path, array = path[: -len("weight")] + "kernel", array.T
-        flat[path] = array
+        array = np.asarray(leaf, dtype=np.float32)
+        if path.endswith(".weight"):  # transposed in NumPy: jnp would compile a program per shape
+            path, array = path[: -len("weight")] + "kernel", np.ascontiguousarray(array.T)
+        flat[path] = jax.device_put(array)  # jnp.asarray would compile a copy program per shape
     return traverse_util.unflatten_dict(flat, sep=".")
