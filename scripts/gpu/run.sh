@@ -9,13 +9,13 @@
 # with SMOKE=1; CARD is the accelerator's short name: h100, h200, h100x2 for two cards, cpu).
 # Every timed row is cold: a fresh process with its own empty compilation cache under
 # $CACHE/ROW ($CACHE defaults to .cache/bench), except farm_paper_warm, which reruns the study on
-# the cache that farm_paper filled (a researcher's second run).
+# the caches that farm_paper or study_paper filled (a researcher's second run).
 #
 # Rows:
 #   env                   bottlefarm bench env, unscrew_thread at 1k, 4k, 16k and 32k worlds
 #   farm_paper            bench farm, configs/paper.yaml (100 runs DR), with the SB3 baseline
 #   farm_paper_repeat     the same study in a second fresh process, own empty cache, no SB3
-#   farm_paper_warm       the same study on farm_paper's filled compilation cache, no SB3
+#   farm_paper_warm       the same study on farm_paper's (or study_paper's) filled caches, no SB3
 #   farm_kinematic        bench farm, configs/paper_kinematic.yaml, with the SB3 baseline
 #   farm_no_dr            bench farm, configs/paper_no_dr.yaml (arm dynamics), no SB3
 #   farm_paper_autotune0  farm_paper with XLA_FLAGS=--xla_gpu_autotune_level=0, no SB3
@@ -63,7 +63,9 @@ FARM_SETS=(); for kv in "${SETS[@]}"; do FARM_SETS+=(--set "$kv"); done
 
 # limit ROW SECONDS: the row's time limit, ROW_S if set; with SMOKE=1 at least 900 s (CPU compiles).
 limit() { local v="${1}_S" s="$2"; [ -n "$SMOKE" ] && [ "$s" -lt 900 ] && s=900; echo "${!v:-$s}"; }
-cold() { rm -rf "$CACHE/$1"; export BOTTLEFARM_JAX_CACHE="$CACHE/$1"; }
+# cold ROW: an empty JAX compilation cache and program cache (train/cache.py keeps its programs
+# beside JAX's, in CACHE/ROW_programs) for the row.
+cold() { rm -rf "$CACHE/$1" "$CACHE/$1_programs"; export BOTTLEFARM_JAX_CACHE="$CACHE/$1"; }
 # xla_ok FLAGS: does this jaxlib accept the flags? (An unknown XLA flag aborts the process.)
 xla_ok() { XLA_FLAGS="$1" python3 -c "import jax.numpy as j; j.ones(2).block_until_ready()" >/dev/null 2>&1; }
 # farm ROW SECONDS CONFIG [bench farm flags]: one cold `bench farm` into $OUT/ROW_CARD.json,
@@ -97,9 +99,10 @@ for row in "$@"; do
         --steps $ENV_STEPS --out "$OUT/env_$CARD.json" 2>&1 | nowarp ;;
     farm_paper) cold farm_paper; farm farm_paper "$(limit farm_paper 300)" paper "${SB3[@]}" ;;
     farm_paper_repeat) cold farm_paper_repeat; farm farm_paper_repeat "$(limit farm_paper_repeat 150)" paper --no-sb3 ;;
-    farm_paper_warm)
-      if [ ! -d "$CACHE/farm_paper" ]; then echo "farm_paper_warm: run farm_paper first (its cache)"; false
-      else export BOTTLEFARM_JAX_CACHE="$CACHE/farm_paper"
+    farm_paper_warm)  # on the caches of farm_paper, or of study_paper (the same study) where that ran instead
+      from=""; for r in farm_paper study_paper; do [ -d "$CACHE/$r" ] && { from=$r; break; }; done
+      if [ -z "$from" ]; then echo "farm_paper_warm: run farm_paper or study_paper first (their caches)"; false
+      else echo "farm_paper_warm: on the caches of $from"; export BOTTLEFARM_JAX_CACHE="$CACHE/$from"
         farm farm_paper_warm "$(limit farm_paper_warm 120)" paper --no-sb3; fi ;;
     farm_kinematic) cold farm_kinematic; farm farm_kinematic "$(limit farm_kinematic 150)" paper_kinematic "${SB3[@]}" ;;
     farm_no_dr) cold farm_no_dr; farm farm_no_dr "$(limit farm_no_dr 120)" paper_no_dr --no-sb3 ;;
