@@ -83,6 +83,10 @@ class UnscrewSim:
         self.friction_nm = C.NOMINAL_CAP_FRICTION_NM
         self.grip_torque_nm = C.NOMINAL_GRIP_TORQUE_NM
         self.servo_kp_scale = 1.0
+        self.latency_steps = 0
+        self.action_noise_std = self.cfg.action_noise_std
+        self.obs_noise_std = self.cfg.obs_noise
+        self.action_queue = np.zeros((1 + T.MAX_LATENCY_STEPS, T.ACTION_SIZE))
         self._arm_ctrl = np.concatenate([self.ids.left.ctrl, self.ids.right.ctrl])
         self._gain0 = self.model.actuator_gainprm.copy()
         self._bias0 = self.model.actuator_biasprm.copy()
@@ -90,14 +94,28 @@ class UnscrewSim:
         self.steps = 0
         self.last_singular = np.zeros(2, bool)
         self._force_z = self.k_b_n
-        self.rng = np.random.default_rng(0)  # F/T and observation noise (the gym env reseeds it)
+        self.rng = np.random.default_rng(0)  # action, F/T and observation noise (the gym env reseeds it)
 
     # --- world parameters (domain randomization writes these) ---------------------------
     def set_world_params(self, pitch_m_per_rad: float, friction_nm: float,
-                         grip_torque_nm: float = C.NOMINAL_GRIP_TORQUE_NM, servo_kp_scale: float = 1.0) -> None:
+                         grip_torque_nm: float = C.NOMINAL_GRIP_TORQUE_NM, servo_kp_scale: float = 1.0,
+                         latency_steps: int = 0, action_noise_std: float | None = None,
+                         obs_noise_std: float | None = None) -> None:
         """One episode's world: thread pitch (m/rad), cap friction and grip torque bound (N*m),
         and the arm servos' kp factor (kv by its square root, so the damping ratio stays), as
-        the MJX env's `world_model` writes them."""
+        the MJX env's `world_model` writes them; and its actuation, as the MJX env's `_actuate`:
+        latency (whole control steps, 0 to `T.MAX_LATENCY_STEPS`) and the Gaussian stds of the
+        action noise (action units) and of the observation noise (None: the config's
+        `action_noise_std` and `obs_noise`)."""
+        if not (float(latency_steps).is_integer() and 0 <= latency_steps <= T.MAX_LATENCY_STEPS):
+            raise ValueError(f"latency_steps={latency_steps!r}: need whole control steps in "
+                             f"[0, {T.MAX_LATENCY_STEPS}] (the action queue holds that many past actions)")
+        self.latency_steps = int(latency_steps)
+        self.action_noise_std = float(self.cfg.action_noise_std if action_noise_std is None else action_noise_std)
+        self.obs_noise_std = float(self.cfg.obs_noise if obs_noise_std is None else obs_noise_std)
+        for key in ("action_noise_std", "obs_noise_std"):
+            if getattr(self, key) < 0:
+                raise ValueError(f"{key}={getattr(self, key)!r}: a noise std must be >= 0")
         self.pitch_m_per_rad = float(pitch_m_per_rad)
         self.friction_nm = float(friction_nm)
         self.grip_torque_nm = float(grip_torque_nm)
@@ -128,14 +146,15 @@ class UnscrewSim:
             R, p = grasp_pose(self.data, self.ids.arm(side))
             self.grippers[side] = Gripper(R0=R.copy(), p0=p.copy(), R=R, p=p)
         self.steps = 0
+        self.action_queue = np.zeros((1 + T.MAX_LATENCY_STEPS, T.ACTION_SIZE))  # hold before the first
         self._force_z = self.k_b_n  # at rest the wrist reads K_b (as the MJX env assumes)
         return self.observation()
 
     def observation(self) -> np.ndarray:
         g = self.grippers
         obs = T.observation(g["left"].R, g["left"].p, g["right"].R, g["right"].p)
-        if self.cfg.obs_noise > 0:
-            obs = obs + self.cfg.obs_noise * self.rng.normal(size=obs.shape)
+        if self.obs_noise_std > 0:
+            obs = obs + self.obs_noise_std * self.rng.normal(size=obs.shape)
         return obs.astype(np.float32)
 
     @property
@@ -165,10 +184,20 @@ class UnscrewSim:
         singular = T.min_singular_value(J) < self.cfg.singular_threshold
         return q, bool(singular)
 
+    def actuate(self, action: np.ndarray) -> np.ndarray:
+        """The action `[2]` that reaches Eq. 2 this step, as the MJX env's `_actuate`: `action`
+        clipped to [-1, 1], plus Gaussian noise of `action_noise_std`, pushed onto
+        `action_queue` (`[1 + MAX_LATENCY_STEPS, 2]`, newest first, zeros before the episode's
+        first) and read `latency_steps` back (exactly the clipped action when both are off)."""
+        action = np.clip(np.asarray(action, np.float64).reshape(T.ACTION_SIZE), -1.0, 1.0)
+        if self.action_noise_std > 0:
+            action = action + self.action_noise_std * self.rng.normal(size=T.ACTION_SIZE)
+        self.action_queue = np.concatenate([action[None], self.action_queue[:-1]])
+        return self.action_queue[self.latency_steps]
+
     def step(self, action: np.ndarray) -> dict:
-        """One control step (Eq. 2 -> IK -> physics -> FK). Returns a dict of step results."""
-        action = np.clip(np.asarray(action, np.float64).reshape(2), -1.0, 1.0)
-        delta = action * self.cfg.max_delta_rad
+        """One control step (actuation -> Eq. 2 -> IK -> physics -> FK). Returns a dict of step results."""
+        delta = self.actuate(action) * self.cfg.max_delta_rad
         thread_force = self.has_thread and self.cfg.force_control
         f_z = self._force_z + (self.cfg.ft_noise_n * self.rng.normal() if self.cfg.ft_noise_n > 0 else 0.0)
         for k, side in enumerate(C.SIDES):

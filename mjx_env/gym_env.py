@@ -1,11 +1,16 @@
-"""The CPU twin as a Gymnasium env: same model, observation, reward and control law as MJX.
+"""The CPU twin as a Gymnasium env: same model, observation, reward, control law and actuation
+as MJX.
 
-Pitch, friction, the grip's torque bound and the servo kp factor are drawn per episode from
-the task config's ranges (NumPy generator seeded through `reset(seed=...)`; the last two only
-where their range is not a single value, so the generator's stream is what it was without
-them), or fixed with `reset(options={"pitch_m_per_rad": p, "friction_nm": f,
-"grip_torque_nm": g, "servo_kp_scale": s})` so an episode can replay an MJX world's draw.
-Actuation latency and action noise are the MJX env's only (`mjx_env.unscrew`).
+Pitch, friction, the grip's torque bound, the servo kp factor and the actuation latency are
+drawn per episode from the task config's ranges (NumPy generator seeded through
+`reset(seed=...)`; all but pitch and friction only where their range is not a single value, so
+with them off the generator's stream is what it was without them); the action and observation
+noise stds are the config's `action_noise_std` and `obs_noise`, as the MJX env draws them.
+`reset(options={"pitch_m_per_rad": p, "friction_nm": f, "grip_torque_nm": g,
+"servo_kp_scale": s, "latency_steps": k, "action_noise_std": a, "obs_noise_std": o})` fixes
+any of them, so an episode can replay an MJX world's draw. `info` carries the draw under the
+MJX env's `state.info` names (`pitch`, `friction`, `grip_torque`, `servo_kp_scale`,
+`latency_steps`, `action_noise_std`, `obs_noise_std`) and, after a step, `action_queue`.
 """
 
 from __future__ import annotations
@@ -21,6 +26,13 @@ def _draw(rng: np.random.Generator, low_high: tuple[float, float]) -> float:
     """Uniform in [low, high]; the value itself, with no draw, for a single-value range."""
     lo, hi = low_high
     return float(lo) if lo == hi else float(rng.uniform(lo, hi))
+
+
+def _draw_steps(rng: np.random.Generator, low_high: tuple[int, int]) -> int:
+    """Uniform over the whole steps of [low, high], both included; the value itself, with no
+    draw, for a single-value range."""
+    lo, hi = (int(v) for v in low_high)
+    return lo if lo == hi else int(rng.integers(lo, hi + 1))
 
 
 class UnscrewGymEnv(gym.Env):
@@ -40,8 +52,10 @@ class UnscrewGymEnv(gym.Env):
         friction = options.get("friction_nm", rng.uniform(*self.cfg.friction_range_nm))
         grip = options.get("grip_torque_nm", _draw(rng, self.cfg.grip_torque_range_nm))
         kp = options.get("servo_kp_scale", _draw(rng, self.cfg.servo_kp_scale_range))
+        latency = options.get("latency_steps", _draw_steps(rng, self.cfg.latency_steps_range))
         self.sim.rng = rng
-        self.sim.set_world_params(pitch, friction, grip, kp)
+        self.sim.set_world_params(pitch, friction, grip, kp, latency, options.get("action_noise_std"),
+                                  options.get("obs_noise_std"))
         offset = options.get("arm_qpos_offset")
         if offset is None and self.cfg.init_jitter_rad > 0:
             offset = rng.uniform(-self.cfg.init_jitter_rad, self.cfg.init_jitter_rad, 14)
@@ -56,6 +70,9 @@ class UnscrewGymEnv(gym.Env):
             "friction": self.sim.friction_nm,
             "grip_torque": self.sim.grip_torque_nm,
             "servo_kp_scale": self.sim.servo_kp_scale,
+            "latency_steps": self.sim.latency_steps,
+            "action_noise_std": self.sim.action_noise_std,
+            "obs_noise_std": self.sim.obs_noise_std,
             **self.sim.thread_state(),
         }
 
@@ -63,4 +80,5 @@ class UnscrewGymEnv(gym.Env):
         out = self.sim.step(action)
         terminated = out["success"]
         truncated = out["truncated"] and not terminated
-        return out["obs"], out["reward"], terminated, truncated, self._info(out)
+        return out["obs"], out["reward"], terminated, truncated, {**self._info(out),
+                                                                  "action_queue": self.sim.action_queue.copy()}
