@@ -132,9 +132,16 @@ class TaskConfig:
     vmapped batch pays for every world's iterations. They hold the thread within 1 % of Eq. 1 over
     1.5-4.5 mm/turn and 0.05-2 N*m in any batch (tests/test_thread.py), and the twin's relative
     angle within 1e-2 rad over 50 control steps (tests/test_twin.py)."""
-    mjx_ls_iterations: int = 2
+    mjx_ls_iterations: int = 8
     """Line-search iterations in the MJX env (see `mjx_solver_iterations`). Each costs its full
-    time in a vmapped batch: MJX's line search is a scan whose `cond` becomes a select."""
+    time in a vmapped batch: MJX's line search is a scan whose `cond` becomes a select. The
+    cap's and the grip's stiff friction rows bend the solver's cost along a Newton direction by
+    about d / (1 - d) = 99 where a row enters its stick zone, so a step taken from outside that
+    narrow zone overshoots it and the search must bracket back to it. With 2 iterations MJX's
+    cap angle and slip part from the twin's by up to 2.6 rad over grip/friction ratios 0.5-1.5
+    (near the grip's bound, 1.2-1.5, MJX's grip slips and its cap overshoots where the twin's
+    holds); with 8 they stay within 0.1 rad of the twin over ratios 0.5-3 at 0.3 and 0.6 N*m
+    of cap friction (tests/test_grip_twin.py)."""
     mjx_solver_tolerance: float = 1e-6
     """Solver tolerance in the MJX env (MuJoCo's `opt.tolerance`). A vmapped batch iterates
     until every world is below it; at MuJoCo's 1e-8, which float32 rarely reaches, it always
