@@ -1,13 +1,16 @@
-"""Joint-space motion planning for one arm: OMPL's SBL in a spawned worker process.
+"""Joint-space motion planning for one arm: OMPL's SBL in a planning server process.
 
 OMPL 1.7.0's wheel segfaults at interpreter exit after any `import ompl` (exit status 139, even
-for `python -c "import ompl.base"`), so OMPL lives only in a `spawn`ed worker: it rebuilds the
-scene (`assets.scenes.load(scene)`), makes its own `ArmCollisionChecker`, plans with `og.SBL` in
+for `python -c "import ompl.base"`), so OMPL lives only in a `spawn`ed server process (one per
+process that plans, `start_server`; `shutdown_server` or interpreter exit ends it). It imports
+OMPL and compiles the scene once (`assets.scenes.load(scene)`), then answers each request over a
+pipe from a `fork` of itself: the fork makes its own `ArmCollisionChecker`, plans with `og.SBL` in
 `RealVectorStateSpace(7)` bounded by the arm's URDF limits, simplifies the path (OMPL's
 `PathSimplifier`: vertex reduction and shortcuts, no B-spline smoothing, so the path stays a
 polyline of few straight segments that `pipeline.trajectory` can time exactly), interpolates it
-at the validity-checking resolution, sends it back over a pipe as plain numpy, and ends with
-`os._exit(0)`, skipping the crashing teardown. This module never imports OMPL itself.
+at the validity-checking resolution, sends it back as plain numpy, and ends with `os._exit(0)`,
+skipping the crashing teardown. A fork per plan keeps what a fresh process per plan gave: the
+same seed gives the same path, and a crash ends one plan only. This module never imports OMPL.
 
 Errors: `PlanningError` (bad request, start/goal in collision, worker crash or hang, any
 planner failure) and its subclass `PlanningTimeout` (SBL found no path in time).
@@ -15,9 +18,11 @@ planner failure) and its subclass `PlanningTimeout` (SBL found no path in time).
 
 from __future__ import annotations
 
+import atexit
 import dataclasses
 import multiprocessing
 import os
+import signal
 import sys
 import time
 import traceback
@@ -67,10 +72,10 @@ class PlanResult:
     vertices: np.ndarray  # [K, 7] the simplified path's vertices (straight segments between)
     plan_time_s: float  # SBL's solve
     simplify_time_s: float
-    worker_wall_s: float  # spawn to answer, as seen by the parent
+    worker_wall_s: float  # request to answer, as seen by the parent (the first includes the server's start)
     raw_states: int  # SBL's path before simplification
     planner: str  # "SBL", or "direct" when the straight segment was free (try_direct)
-    worker_exitcode: int | None
+    worker_exitcode: int | None  # the plan's fork: 0 once it sent its answer
 
 
 def _checker_for(req: PlanRequest, model) -> collision.ArmCollisionChecker:
@@ -81,7 +86,7 @@ def _checker_for(req: PlanRequest, model) -> collision.ArmCollisionChecker:
 
 
 def _solve_in_worker(req: PlanRequest) -> dict:
-    """Runs in the spawned worker only."""
+    """Runs in a fork of the planning server only."""
     from ompl import base as ob
     from ompl import geometric as og
     from ompl import util as ou
@@ -90,7 +95,7 @@ def _solve_in_worker(req: PlanRequest) -> dict:
 
     ou.setLogLevel(ou.LOG_ERROR)
     ou.RNG.setSeed(int(req.seed) + 1)  # OMPL treats seed 0 as "unset"
-    checker = _checker_for(req, scenes.load(req.scene))
+    checker = _checker_for(req, scenes.load(req.scene))  # compiled once, in the server before the fork
     if req.debug == "crash":
         os.abort()
 
@@ -165,59 +170,186 @@ def _solve_in_worker(req: PlanRequest) -> dict:
     }
 
 
-def _worker(conn, req: PlanRequest) -> None:
-    """Spawned process entry: plan, send one dict, leave without running OMPL's teardown."""
+def _error_answer(exc: BaseException) -> dict:
+    return {"status": "error", "message": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc()}
+
+
+def _solve_forked(conn, req: PlanRequest) -> None:
+    """In a fork of the server: plan, send one answer, leave without OMPL's teardown (exit status
+    0 only once the answer went out)."""
+    code = 3
     try:
-        result = _solve_in_worker(req)
-    except BaseException as exc:  # noqa: BLE001 - everything must reach the parent
-        result = {"status": "error", "message": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc()}
-    try:
+        try:
+            result = _solve_in_worker(req)
+        except BaseException as exc:  # noqa: BLE001 - everything must reach the parent
+            result = _error_answer(exc)
         conn.send(result)
-        conn.close()
+        code = 0
     finally:
         sys.stdout.flush()
         sys.stderr.flush()
-        os._exit(0)
+        os._exit(code)
+
+
+def _serve(conn) -> None:
+    """Server process entry: import OMPL, compile the default scene, then answer each request.
+
+    Every request is solved in a `fork` of this process, so each plan starts from the state a
+    fresh interpreter has after the imports (OMPL's global seed generator untouched, so
+    `RNG.setSeed(seed + 1)` yields the same samples for the same request) and a crash or an OMPL
+    abort ends that plan only. The server's own process group lets the parent kill it together
+    with a fork that hangs. `None` or the parent's end of the pipe closing ends it.
+    """
+    os.setpgid(0, 0)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the parent, which shuts this down
+    from bottlefarm.assets import scenes
+
+    setup_error = None
+    try:
+        from ompl import base, geometric, util  # noqa: F401 - imported once, before any fork
+
+        scenes.load(PlanRequest.scene)
+    except BaseException as exc:  # noqa: BLE001 - reported with the first request
+        setup_error = _error_answer(exc)
+    while True:
+        try:
+            req = conn.recv()
+        except (EOFError, OSError):
+            break
+        if req is None:
+            break
+        answer = setup_error
+        if answer is None:
+            try:
+                scenes.load(req.scene)  # compiled once per scene here; the forks inherit it
+            except BaseException as exc:  # noqa: BLE001
+                answer = _error_answer(exc)
+        if answer is None:
+            pid = os.fork()
+            if pid == 0:
+                _solve_forked(conn, req)
+            _, status = os.waitpid(pid, 0)
+            rc = os.waitstatus_to_exitcode(status)
+            if rc != 0:
+                answer = {"status": "died", "exitcode": rc}
+        if answer is not None:
+            try:
+                conn.send(answer)
+            except OSError:
+                break
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)
+
+
+class PlanningServer:
+    """The process that owns OMPL (spawned once, see `_serve`), and the parent's end of its pipe.
+
+    `solve(req)` sends one request and waits at most `timeout_s + STARTUP_GRACE_S` for its
+    answer; a server that sends nothing in time, or an interrupt while waiting, is killed with
+    its process group, and the next `solve` starts a fresh one. `close()` ends it.
+    """
+
+    def __init__(self):
+        ctx = multiprocessing.get_context("spawn")
+        self.conn, child = ctx.Pipe(duplex=True)
+        self.proc = ctx.Process(target=_serve, args=(child,), name="sbl-server", daemon=True)
+        self.proc.start()
+        child.close()  # the parent keeps only its end, so a dead server reads as EOF
+
+    def alive(self) -> bool:
+        return self.proc.is_alive() and not self.conn.closed
+
+    def solve(self, req: PlanRequest) -> tuple[dict, float]:
+        """(answer, wall seconds from request to answer); raises PlanningError if none came."""
+        wait_s = req.timeout_s + STARTUP_GRACE_S
+        t0 = time.perf_counter()
+        msg = None
+        try:
+            self.conn.send(req)
+            if self.conn.poll(wait_s):
+                msg = self.conn.recv()
+        except (EOFError, OSError):
+            msg = None
+        except BaseException:  # KeyboardInterrupt while a plan runs: end it, then pass it on
+            self.kill()
+            raise
+        wall = time.perf_counter() - t0
+        if msg is None:
+            hung = self.proc.is_alive()
+            self.kill()
+            what = (f"planning the {req.side} arm from {np.round(req.q_start, 3).tolist()} to "
+                    f"{np.round(req.q_goal, 3).tolist()} (scene {req.scene!r})")
+            if hung:
+                raise PlanningError(
+                    f"the SBL worker sent nothing within {wait_s:.0f} s (timeout_s {req.timeout_s} + "
+                    f"{STARTUP_GRACE_S:.0f} s start-up) while {what}, and was killed. OMPL's solve should "
+                    "return at timeout_s: look for a validity checker that blocks.")
+            raise PlanningError(
+                f"the SBL worker process died with exit code {self.proc.exitcode} while {what}. Its stderr "
+                "is this process's stderr; check that `python -c 'from ompl import base, geometric'` prints "
+                "no ImportError.")
+        return msg, wall
+
+    def kill(self) -> None:
+        """End the server and any plan it runs now (its whole process group)."""
+        try:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            if self.proc.is_alive():
+                self.proc.kill()
+        self.proc.join(10.0)
+        self.conn.close()
+
+    def close(self, timeout_s: float = 10.0) -> None:
+        """Ask the server to leave, wait for it, kill it if it does not."""
+        if not self.conn.closed:
+            try:
+                self.conn.send(None)
+            except OSError:
+                pass
+        self.proc.join(timeout_s)
+        if self.proc.is_alive() or not self.conn.closed:
+            self.kill()
+
+
+_SERVER: PlanningServer | None = None
+
+
+def start_server() -> PlanningServer:
+    """This process's planning server, started if there is none (its imports and scene compile
+    then run beside what the caller does next). `shutdown_server` or interpreter exit ends it."""
+    global _SERVER
+    if _SERVER is None or not _SERVER.alive():
+        if _SERVER is not None:
+            _SERVER.kill()
+        _SERVER = PlanningServer()
+    return _SERVER
+
+
+def shutdown_server() -> None:
+    """End this process's planning server, if any (the next plan starts a new one)."""
+    global _SERVER
+    server, _SERVER = _SERVER, None
+    if server is not None:
+        server.close()
+
+
+atexit.register(shutdown_server)
 
 
 def _run_worker(req: PlanRequest) -> tuple[dict, int | None, float]:
-    """Spawn the worker, wait for its answer; (answer, exit code, wall seconds)."""
-    ctx = multiprocessing.get_context("spawn")
-    recv, send = ctx.Pipe(duplex=False)
-    proc = ctx.Process(target=_worker, args=(send, req), name=f"sbl-{req.side}", daemon=True)
-    t0 = time.perf_counter()
-    proc.start()
-    send.close()  # the parent keeps only the read end, so a dead worker reads as EOF
-    wait_s = req.timeout_s + STARTUP_GRACE_S
-    msg = None
-    try:
-        if recv.poll(wait_s):
-            msg = recv.recv()
-    except EOFError:
-        msg = None
-    finally:
-        recv.close()
-    wall = time.perf_counter() - t0
-    proc.join(timeout=10.0)
-    hung = proc.is_alive()
-    if hung:
-        proc.kill()
-        proc.join()
-    rc = proc.exitcode
-    if msg is None:
-        if hung:
-            raise PlanningError(
-                f"the SBL worker for the {req.side} arm sent nothing within {wait_s:.0f} s "
-                f"(timeout_s {req.timeout_s} + {STARTUP_GRACE_S:.0f} s start-up) and was killed. "
-                "OMPL's solve should return at timeout_s: look for a validity checker that blocks."
-            )
+    """Solve `req` in the planning server; (answer, exit code of the plan's fork, wall seconds)."""
+    msg, wall = start_server().solve(req)
+    if msg["status"] == "died":
+        rc = msg["exitcode"]
         raise PlanningError(
             f"the SBL worker for the {req.side} arm died with exit code {rc} before sending a path "
-            f"(negative = killed by signal {-rc if rc and rc < 0 else '?'}). Its stderr is this "
-            "process's stderr; check that `python -c 'from ompl import base, geometric'` prints no "
-            "ImportError (its rc 139 at exit is the known OMPL 1.7.0 teardown crash, harmless)."
+            f"(negative = killed by signal {-rc if rc and rc < 0 else '?'}) while planning from "
+            f"{np.round(req.q_start, 3).tolist()} to {np.round(req.q_goal, 3).tolist()} (scene {req.scene!r}). "
+            "Its stderr is this process's stderr; the server stays up for the next plan."
         )
-    return msg, rc, wall
+    return msg, 0, wall
 
 
 def _as_arm_q(name: str, q, lo, hi) -> np.ndarray:

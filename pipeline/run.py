@@ -28,7 +28,7 @@ from bottlefarm.assets import constants as C  # noqa: E402
 from bottlefarm.assets import ids as I  # noqa: E402
 from bottlefarm.assets import robot, scenes  # noqa: E402
 from bottlefarm.pipeline import camera as cam  # noqa: E402
-from bottlefarm.pipeline import grasp, kinematics, motion, perception, pick, unscrew  # noqa: E402
+from bottlefarm.pipeline import grasp, kinematics, motion, perception, pick, planning, unscrew  # noqa: E402
 
 STAGES = ("obtain_positions", "pick_bottle", "grasp_cap", "unscrew")
 PAPER_TABLE1_S = {"obtain_positions": (1.4, 0.2), "pick_bottle": (20.6, 0.8), "grasp_cap": (22.1, 0.5),
@@ -241,18 +241,24 @@ def table1_markdown(t: dict[str, Any]) -> str:
 
 
 def run_pipeline(policy_path: str, cfg: PipelineConfig = PipelineConfig(), progress=print) -> dict[str, Any]:
-    policy = load_policy(policy_path)
+    """All `cfg.runs` full tasks, one planning server for them all (started first, so its OMPL
+    import and scene compile overlap the policy load; ended when the runs end, also on errors)."""
     out = pathlib.Path(cfg.out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     records = []
-    for k, xy in enumerate(placements(cfg)):
-        rrd = out / f"run_{k:02d}.rrd" if cfg.rrd else None
-        rec = run_once(policy, xy, rrd, cfg.spawn)
-        rec["rrd"] = None if rrd is None else str(rrd)
-        records.append(rec)
-        status = "ok" if rec["success"] else f"FAILED at {rec['failed_stage']}: {rec['failure']}"
-        progress(f"run {k + 1}/{cfg.runs} bottle at {np.round(xy, 3).tolist()}: {status} "
-                 f"(sim {rec['sim_s']['total']:.1f} s, wall {rec['wall_s']['total']:.1f} s)")
+    planning.start_server()
+    try:
+        policy = load_policy(policy_path)
+        out.mkdir(parents=True, exist_ok=True)
+        for k, xy in enumerate(placements(cfg)):
+            rrd = out / f"run_{k:02d}.rrd" if cfg.rrd else None
+            rec = run_once(policy, xy, rrd, cfg.spawn)
+            rec["rrd"] = None if rrd is None else str(rrd)
+            records.append(rec)
+            status = "ok" if rec["success"] else f"FAILED at {rec['failed_stage']}: {rec['failure']}"
+            progress(f"run {k + 1}/{cfg.runs} bottle at {np.round(xy, 3).tolist()}: {status} "
+                     f"(sim {rec['sim_s']['total']:.1f} s, wall {rec['wall_s']['total']:.1f} s)")
+    finally:
+        planning.shutdown_server()
     t = table1(records)
     t["policy"] = str(policy_path)
     (out / "table1.json").write_text(json.dumps(t, indent=2, default=float))
