@@ -63,7 +63,7 @@ class PlanRequest:
     """Return the straight segment when it is free (checked at resolution_rad) without running SBL."""
     seed: int = 0
     debug: str = ""
-    """Test hook: "crash" makes the worker abort before answering."""
+    """Test hooks: "crash" makes the plan's process abort before answering, "hang" makes it sleep."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -98,6 +98,8 @@ def _solve_in_worker(req: PlanRequest) -> dict:
     checker = _checker_for(req, scenes.load(req.scene))  # compiled once, in the server before the fork
     if req.debug == "crash":
         os.abort()
+    if req.debug == "hang":
+        time.sleep(3600.0)
 
     space = ob.RealVectorStateSpace(7)
     bounds = ob.RealVectorBounds(7)

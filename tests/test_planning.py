@@ -1,9 +1,12 @@
-"""Collision checking, SBL planning (in a spawned worker) and trajectory timing.
+"""Collision checking, SBL planning (in the planning server process) and trajectory timing.
 
 The pytest process never imports OMPL (its wheel segfaults at interpreter exit): every plan
-runs through `pipeline.planning`'s spawned worker.
+runs through `pipeline.planning`'s server, in a fork of it.
 """
 
+import dataclasses
+import pathlib
+import signal
 import subprocess
 import sys
 import textwrap
@@ -163,10 +166,57 @@ def test_start_in_collision_is_refused_before_spawning(scene, left):
         planning.plan("left", left["home"], left["home"] + [0, 0, 0, 0, 0, 5.0, 0], qpos, timeout_s=1.0)
 
 
-def test_worker_crash_is_a_clear_error(left):
+def _group_alive(pgid: int) -> bool:
+    """Whether a process of group `pgid` still runs (zombies, dead but not yet reaped, do not count)."""
+    for stat in pathlib.Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[2]) == pgid and fields[0] != "Z":
+            return True
+    return False
+
+
+def test_worker_crash_is_a_clear_error_and_the_server_plans_on(left):
     req = planning.PlanRequest("left", left["under"], left["pre_grasp"], left["qpos"], timeout_s=5.0, debug="crash")
-    with pytest.raises(planning.PlanningError, match="died with exit code -6 before sending a path"):
+    with pytest.raises(planning.PlanningError, match="died with exit code -6 before sending a path.*while planning"):
         planning.plan_request(req)
+    pid = planning.start_server().proc.pid
+    res = planning.plan_request(dataclasses.replace(req, debug="", timeout_s=20.0))
+    assert res.worker_exitcode == 0 and planning.start_server().proc.pid == pid  # the same server
+
+
+def test_a_hung_plan_or_an_interrupt_ends_the_server_and_its_plan(left, monkeypatch):
+    req = planning.PlanRequest("left", left["under"], left["pre_grasp"], left["qpos"], timeout_s=0.5, debug="hang")
+    planning.plan_request(dataclasses.replace(req, debug="", timeout_s=20.0))  # the server is up
+    monkeypatch.setattr(planning, "STARTUP_GRACE_S", 1.0)
+    pid = planning.start_server().proc.pid
+    with pytest.raises(planning.PlanningError, match="sent nothing within 2 s .* while planning the left arm"):
+        planning.plan_request(req)
+    assert not _group_alive(pid)  # the server and the sleeping plan are gone
+    planning.plan_request(dataclasses.replace(req, debug="", timeout_s=20.0))  # a fresh server
+    pid = planning.start_server().proc.pid
+
+    def interrupt(*_):
+        raise KeyboardInterrupt
+
+    old = signal.signal(signal.SIGALRM, interrupt)
+    try:
+        signal.setitimer(signal.ITIMER_REAL, 1.0)
+        with pytest.raises(KeyboardInterrupt):
+            planning.plan_request(dataclasses.replace(req, timeout_s=60.0))
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, old)
+    assert not _group_alive(pid)
+
+
+def test_shutdown_ends_the_server(left):
+    planning.plan_request(planning.PlanRequest("left", left["home"], left["pre_grasp"], left["qpos"], timeout_s=20.0))
+    server = planning.start_server()
+    planning.shutdown_server()
+    assert server.proc.exitcode == 0 and not _group_alive(server.proc.pid)
 
 
 def test_a_process_that_plans_exits_cleanly():
