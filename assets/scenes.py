@@ -259,6 +259,24 @@ def full_task_spec(bottle_xy: tuple[float, float] = C.FULL_TASK_BOTTLE_XY_M,
     return spec
 
 
+def full_task_at(bottle_xy: tuple[float, float]) -> mujoco.MjModel:
+    """The `full_task` model with the bottle standing at `bottle_xy` (m, robot base frame): a
+    copy of the cached compile (`load("full_task")`) with the bottle's placement written into
+    the fields the compiler derives from it (body pos, qpos0, qpos_spring, the `home` key) and
+    `mj_setConst` rerun; the same bytes (`mj_saveModel`) as compiling
+    `full_task_spec(bottle_xy=...)`, without compiling."""
+    model = load("full_task").__copy__()
+    body = model.body(C.BOTTLE).id
+    adr = model.jnt_qposadr[model.body_jntadr[body]]
+    xy = np.asarray(bottle_xy, float)
+    model.body_pos[body, :2] = xy
+    model.qpos0[adr:adr + 2] = xy
+    model.qpos_spring[adr:adr + 2] = xy
+    model.key_qpos[model.key("home").id, adr:adr + 2] = xy
+    mujoco.mj_setConst(model, mujoco.MjData(model))
+    return model
+
+
 @functools.cache
 def load(name: str, lean: bool = False, fuse_static: bool = False) -> mujoco.MjModel:
     """Compiled scene by name (cached; do not mutate the returned model, copy it).

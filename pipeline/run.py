@@ -90,7 +90,7 @@ def load_policy(path: str | pathlib.Path):
 
 
 def _settled_scene(bottle_xy) -> tuple[mujoco.MjModel, mujoco.MjData]:
-    model = scenes.full_task_spec(bottle_xy=tuple(bottle_xy)).compile()
+    model = scenes.full_task_at(tuple(bottle_xy))  # the scene compiled once per process, then placed
     data = mujoco.MjData(model)
     mujoco.mj_resetDataKeyframe(model, data, model.key("home").id)
     data.ctrl[:] = data.qpos[[model.joint(j).qposadr[0] for j in robot.actuated_joints()]]
