@@ -172,12 +172,14 @@ def real_curves(model, runs: int, realism: RealismConfig, seed: int = 0,
     from bottlefarm.pipeline import grasp, unscrew
 
     cfg = unscrew.UnscrewConfig() if time_limit_s is None else unscrew.UnscrewConfig(time_limit_s=time_limit_s)
-    base = scenes.load("full_task")
+    base = scenes.load("full_task").__copy__()
+    handed = mujoco.MjData(base)
+    hand_over = grasp.set_up_unscrew(base, handed)  # the same for every run: the draws apply after it
     angles, success, records = [], [], []
     for i in range(runs):
         m = base.__copy__()
         d = mujoco.MjData(m)
-        hand_over = grasp.set_up_unscrew(m, d)
+        mujoco.mj_copyData(d, m, handed)
         world = RealWorld(realism, seed + i)
         world.apply_to_model(m)
         r = unscrew.run_unscrew(m, d, model, cfg, k_b_n=hand_over.k_b_n, realism=world)
