@@ -14,8 +14,8 @@ observation noise by default (`DEFAULT_ENV_OVERRIDES`) and the episodes of a cel
 stand-in of `bottlefarm gap`: friction grasps that can slip, Z force control, realism
 defaults), one episode at a time; it writes robustness_real.png / .json.
 
-Per cell: success rate (Eq. 5 met with the cap itself turned to the goal: a grip that slipped
-meets Eq. 5 without opening anything) and mean steps to goal (successful episodes). Writes
+Per cell: success rate (Eq. 5 met with the cap itself turned most of the way, `CAP_TURN_FRACTION`:
+a grip that slipped meets Eq. 5 without opening anything) and mean steps to goal (successful episodes). Writes
 `<out_dir>/robustness.png` (heatmaps side by side per policy, success on top and steps below,
 each policy's training DR range outlined) and `<out_dir>/robustness.json`.
 
@@ -76,7 +76,7 @@ def make_batched(env_overrides: Mapping[str, Any] | None, width: int):
 def grid_episodes(params, pitch_m_per_rad: np.ndarray, friction_nm: np.ndarray, batched,
                   seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """The deterministic JAX policy on worlds with the given pitch and friction `[N]`:
-    (success `[N]` bool: Eq. 5 met and the cap turned to within `success_tol_rad` of pi on the
+    (success `[N]` bool: Eq. 5 met and the cap turned `CAP_TURN_FRACTION` of the way on the
     bottle, steps to done `[N]`). Runs `width` worlds at a time (the last chunk
     padded with repeats, so the compiled shapes never change)."""
     import jax
@@ -105,8 +105,8 @@ def grid_episodes(params, pitch_m_per_rad: np.ndarray, friction_nm: np.ndarray, 
             on_step=lambda st, rec=caps: rec.append(np.asarray(st.info["cap_angle_rad"], float)))
         cap_at_done = np.stack(caps, 1)[np.arange(width), np.minimum(steps[sl], len(caps)) - 1]
         # Eq. 5 is met by the grippers' relative angle; a grip that slipped met it without turning
-        # the cap, so success also needs the cap itself turned to the goal on the bottle.
-        succ[sl] = ok & (cap_at_done >= math.pi - env.cfg.success_tol_rad)
+        # the cap, so success also needs the cap itself turned most of the way on the bottle.
+        succ[sl] = ok & (cap_at_done >= CAP_TURN_FRACTION * (math.pi - env.cfg.success_tol_rad))
     return succ[:n], steps[:n]
 
 
@@ -137,6 +137,12 @@ def real_grid_episodes(sb3_model, pitch_m_per_rad: np.ndarray, friction_nm: np.n
 
 
 REAL_STEP_LIMIT = 100
+CAP_TURN_FRACTION = 0.8
+"""A sim episode succeeds where Eq. 5 is met and the cap turned at least this fraction of
+pi - tol on the bottle. The grip's hold is compliant: under the nominal 5 N*m grip the cap lags
+the grippers by about 0.25 rad per N*m of cap friction when Eq. 5 is met (0.01 rad at 0.05 N*m,
+0.33 rad at 1.5 N*m, i.e. still 89 % of the turn), while a grip that slips leaves the cap far
+behind (a 0.15 N*m grip on a 1 N*m cap: it hardly turns)."""
 SIDES = ("sim", "real")
 
 _ACT = None

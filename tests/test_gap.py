@@ -175,11 +175,11 @@ def test_grid_covers_every_cell_and_writes_heatmaps(opening, thread_env, tmp_pat
 
 def test_real_side_grid_applies_each_cell_and_writes_its_own_files(opening, tmp_path):
     pol, _ = opening
-    P, F = np.array([1.5, 4.5]), np.array([1.2])
+    P, F = np.array([1.5, 4.5]), np.array([0.5])  # a cap friction well inside the pads' 1.2 N*m grip
     pitch, fric, _ = robustness.world_table(P, F, 1)
     ok, steps, draws = robustness.real_grid_episodes(pol.sb3, pitch, fric)
     assert [d["pitch_mm_per_turn"] for d in draws] == pytest.approx(P.tolist())
-    assert [d["friction_nm"] for d in draws] == pytest.approx([1.2, 1.2])
+    assert [d["friction_nm"] for d in draws] == pytest.approx([0.5, 0.5])
     # A steady opening action opens the gentle thread; steps count to the goal (or the limit).
     assert ok[0] and 20 < steps[0] < robustness.REAL_STEP_LIMIT and (steps <= robustness.REAL_STEP_LIMIT).all()
     res = robustness.run_grid({"zip": pol}, P, F, tmp_path, episodes=1, side="real")
