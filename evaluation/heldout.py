@@ -50,11 +50,11 @@ NOMINAL = {"pitch_mm_per_turn": 2.7, "friction_nm": 0.3, "latency_steps": 0, "se
 ideal actuation)."""
 MAPS = {"pitch_friction": ("pitch_mm_per_turn", "friction_nm"), "latency_servo": ("latency_steps", "servo_gain_scale")}
 """Each map's (row axis, column axis)."""
-DEFAULT_AXES = {
-    "pitch_mm_per_turn": (1.5, 2.5, 3.5, 4.5),  # trained: 2.0-3.5 (DR), 2.7 (no DR)
+DEFAULT_AXES = {  # each holds the nominal value, so a policy trained without DR has its own cell
+    "pitch_mm_per_turn": (1.5, 2.7, 3.5, 4.5),  # trained: 2.0-3.5 (DR), 2.7 (no DR)
     "friction_nm": (0.05, 0.3, 0.6, 1.0),  # trained: 0.1-0.6 (DR), 0.3 (no DR)
     "latency_steps": (0, 1, 2, 3),  # trained: 0-1 (full DR), 0
-    "servo_gain_scale": (0.3, 0.5, 0.8, 1.2),  # trained: 0.6-1.2 (full DR), 1
+    "servo_gain_scale": (0.3, 0.6, 1.0, 1.4),  # trained: 0.6-1.2 (full DR), 1
 }
 AXIS_LABELS = {"pitch_mm_per_turn": "thread pitch (mm/turn)", "friction_nm": "cap friction (N·m)",
                "latency_steps": "latency (control steps)", "servo_gain_scale": "servo stiffness (× kp)"}

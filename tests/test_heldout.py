@@ -33,7 +33,7 @@ def test_cells_vary_two_axes_each_and_reach_outside_training():
     pf = [c for c in cells if c.map == "pitch_friction"]
     assert {c.conditions["latency_steps"] for c in pf} == {0} and {c.conditions["servo_gain_scale"] for c in pf} == {1}
     r = cells[-1].realism()
-    assert r.latency_steps == 3 and r.servo_gain_scale == 1.2 and r.friction_range_nm == (0.3, 0.3)
+    assert r.latency_steps == 3 and r.servo_gain_scale == 1.4 and r.friction_range_nm == (0.3, 0.3)
     dr = {"pitch_mm_per_turn": (2.0, 3.5), "friction_nm": (0.1, 0.6), "latency_steps": (0, 1),
           "servo_gain_scale": (0.6, 1.2)}
     held = [c for c in cells if heldout._outside_every_range(c, {"dr": dr})]
