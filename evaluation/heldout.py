@@ -135,15 +135,17 @@ def _episode(label: str, cell: Cell, episode: int, seed: int) -> dict[str, Any]:
     from bottlefarm.evaluation.realism import RealWorld
     from bottlefarm.pipeline import grasp, unscrew
 
-    if _WORKER["base"] is None:
-        _WORKER["base"] = scenes.load("full_task")
-    m = _WORKER["base"].__copy__()
+    if _WORKER["base"] is None:  # the hand-over is the same for every episode: the draws apply after it
+        base = scenes.load("full_task").__copy__()
+        handed = mujoco.MjData(base)
+        _WORKER["base"] = (base, handed, grasp.set_up_unscrew(base, handed).k_b_n)
+    base, handed, k_b_n = _WORKER["base"]
+    m = base.__copy__()
     d = mujoco.MjData(m)
-    hand_over = grasp.set_up_unscrew(m, d)
+    mujoco.mj_copyData(d, m, handed)
     world = RealWorld(cell.realism(), seed)
     world.apply_to_model(m)
-    r = unscrew.run_unscrew(m, d, _WORKER["models"][label], unscrew.UnscrewConfig(), k_b_n=hand_over.k_b_n,
-                            realism=world)
+    r = unscrew.run_unscrew(m, d, _WORKER["models"][label], unscrew.UnscrewConfig(), k_b_n=k_b_n, realism=world)
     return {"policy": label, "map": cell.map, "index": list(cell.index), "episode": episode, "seed": seed,
             **episode_metrics(r), "wall_s": r.wall_time_s}
 
