@@ -261,7 +261,8 @@ def run_sweep(cfg: SweepConfig, *, resume: bool = False, env: Any = None, show_p
                 R.atomic_write_json(out / "status.json", status)
             if bar is not None:
                 reward = metrics[REWARD_KEY][~failed_host, -1]
-                bar.set_postfix(ep_rew_mean=f"{np.nanmean(reward):.1f}" if reward.size else "-",
+                reward = reward[np.isfinite(reward)]  # NaN until a run's first episode ends
+                bar.set_postfix(ep_rew_mean=f"{reward.mean():.1f}" if reward.size else "-",
                                 failed=int(failed_host.sum()))
                 bar.update(n * spu * cfg.n_runs)
     except Exception as e:
