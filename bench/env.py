@@ -9,6 +9,7 @@ as in the env, so the env's overhead (IK, force control, observation) is a ratio
 
 from __future__ import annotations
 
+import datetime
 import json
 import pathlib
 import platform
@@ -99,6 +100,7 @@ def _write(out, env_name, n_sub, dev, n_steps, rows, env=None) -> dict:
         "platform": dev.platform,
         "jax": jax.__version__,
         "host": platform.node(),
+        "date": datetime.date.today().isoformat(),
         "timed_control_steps": n_steps,
         "rows": rows,
     }

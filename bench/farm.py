@@ -21,6 +21,7 @@ wall-clock (`wall_s`, compiles included) / floor_s.
 from __future__ import annotations
 
 import concurrent.futures as cf
+import datetime
 import json
 import multiprocessing
 import os
@@ -198,7 +199,7 @@ def main(config: str = "configs/paper.yaml", sets: Sequence[str] = (), runs: int
           f"{farm['ratio']:.1f}", flush=True)
     result = {
         "benchmark": "farm", "config": str(config), "sets": sets, "sweep": cfg.to_dict(),
-        "host": platform.node(), "cpu_count": os.cpu_count(), "farm": farm,
+        "host": platform.node(), "date": datetime.date.today().isoformat(), "cpu_count": os.cpu_count(), "farm": farm,
         "study_farm_wall_s": farm["wall_s"],
     }
     if out is None:

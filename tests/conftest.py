@@ -9,7 +9,8 @@ import pytest  # noqa: E402
 
 _CACHE = pathlib.Path(__file__).resolve().parents[1] / ".cache" / "jax"
 jax.config.update("jax_compilation_cache_dir", str(_CACHE))
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 2.0)
+# Low enough that the two test workers (scripts/test.sh) share most compiled programs.
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 BATCH = 4
 
@@ -44,3 +45,20 @@ def thread_env():
 @pytest.fixture(scope="session")
 def kin_env():
     return batched("unscrew", mode="kinematic")
+
+
+
+
+def pytest_collection_modifyitems(items):
+    """Under pytest-xdist (`scripts/test.sh` runs two workers with `--dist loadgroup`) a group runs
+    on one worker: every test of one session env (it compiles once per suite, not per worker),
+    and every test of a file whose tests share a module fixture (it is built once)."""
+    for item in items:
+        fixtures = getattr(item, "fixturenames", ())
+        group = next((name for name in ("thread_env", "kin_env") if name in fixtures), None)
+        if group is None:
+            defs = getattr(getattr(item, "_fixtureinfo", None), "name2fixturedefs", {})
+            if any(d.scope == "module" for ds in defs.values() for d in ds):
+                group = item.path.name
+        if group is not None:
+            item.add_marker(pytest.mark.xdist_group(group))

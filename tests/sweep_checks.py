@@ -1,10 +1,18 @@
-"""Checks shared by the resume tests."""
+"""Checks shared by the resume and sharding tests."""
 
 from __future__ import annotations
 
 import pathlib
 
 import numpy as np
+
+
+def metric_atol(key: str) -> float:
+    """Absolute tolerance for one metric of two farms that agree to float32 rounding only (other
+    per-device batch sizes): 1e-5, but a clip fraction is a count over the update's samples, and
+    one sample whose ratio lies within rounding of 1 +- clip_range moves it by 1/samples (1/2048
+    in the tests' sweeps), so it gets 2e-3."""
+    return 2e-3 if key.endswith("clip_fraction") else 1e-5
 
 
 def assert_same_state(a: pathlib.Path, b: pathlib.Path) -> None:

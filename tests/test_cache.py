@@ -10,6 +10,7 @@ import shutil
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from bottlefarm import mjx_env
 from bottlefarm.train import cache, loop, results, sweep
@@ -88,6 +89,7 @@ def test_cache_folder_switch(tmp_path, monkeypatch):
         jax.config.update("jax_compilation_cache_dir", before)
 
 
+@pytest.mark.slow
 def test_sweep_bit_identical_off_miss_hit(tmp_path, monkeypatch):
     """Metrics and state of a sweep trained with the cache off, on a miss (export) and on a
     hit (programs read back from the folder in a fresh farm) are equal bit for bit."""
@@ -138,6 +140,7 @@ print("SHARDED-OK")
 """
 
 
+@pytest.mark.slow
 def test_exported_programs_serve_a_sharded_farm(tmp_path):
     """The runs axis over 2 CPU devices (toy env): exported programs keep the farm's sharding
     and train to the bits of the farm's own jits, on a miss and on a hit."""

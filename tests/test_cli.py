@@ -1,5 +1,7 @@
 import os
 
+import pytest
+
 from bottlefarm import cli
 
 
@@ -29,6 +31,7 @@ def _fresh_python(code: str, env_extra: dict) -> str:
     return out.stdout.strip().splitlines()[-1]
 
 
+@pytest.mark.slow
 def test_entry_points_set_the_cpu_scheduler_flag_before_jax():
     # Without it jax 0.10's CPU runtime can deadlock (`bottlefarm train --config configs/quick.yaml`).
     from bottlefarm.mjx_env.xla import CPU_SCHEDULER_FLAG

@@ -67,6 +67,7 @@ def test_best_run_selected_and_verified(deployed):
     assert d["action"] < 1e-5 and d["value"] < 1e-5 and d["log_std"] < 1e-5
 
 
+@pytest.mark.slow
 def test_zip_loads_without_the_project(deployed, sweep):
     out, info = deployed
     obs = np.random.default_rng(0).uniform(-1, 1, (50, 24)).astype(np.float32)

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from bottlefarm.train import distributed, results
+from tests.sweep_checks import metric_atol
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 SWEEP = ["--config", str(ROOT / "configs/quick.yaml"), "--set", "n_runs=4", "--no-progress"]
@@ -81,7 +82,7 @@ def _assert_metrics_close(want: list[dict], got: list[dict]) -> None:
     for a, b in zip(want, got, strict=True):
         for key in a:
             x, y = float(a[key] or "nan"), float(b[key] or "nan")
-            assert (np.isnan(x) and np.isnan(y)) or np.isclose(x, y, rtol=1e-4, atol=1e-5), (key, a, b)
+            assert (np.isnan(x) and np.isnan(y)) or np.isclose(x, y, rtol=1e-4, atol=metric_atol(key)), (key, a, b)
 
 
 def _wait_for_a_chunk(procs, folder: pathlib.Path, timeout_s: float = 600) -> None:
@@ -94,6 +95,7 @@ def _wait_for_a_chunk(procs, folder: pathlib.Path, timeout_s: float = 600) -> No
         time.sleep(0.2)
 
 
+@pytest.mark.slow
 def test_two_processes_train_the_one_process_sweep(sweeps):
     base, _ = sweeps
     one, two = _metrics(base / "one/results/s/metrics.csv"), _metrics(base / "p0/results/s/metrics.csv")
@@ -108,12 +110,14 @@ def test_two_processes_train_the_one_process_sweep(sweeps):
             np.testing.assert_allclose(p2[k], v, rtol=1e-4, atol=1e-5, err_msg=k)
 
 
+@pytest.mark.slow
 def test_only_process_zero_writes(sweeps):
     base, _ = sweeps
     assert _files(base / "p1") == []
     assert _files(base / "p0") == _files(base / "one")
 
 
+@pytest.mark.slow
 def test_resume_with_another_process_count_is_refused(sweeps):
     base, _ = sweeps
     def stamps():
@@ -128,6 +132,7 @@ def test_resume_with_another_process_count_is_refused(sweeps):
     assert stamps() == before
 
 
+@pytest.mark.slow
 def test_two_processes_resume_a_killed_sweep(sweeps, tmp_path):
     """Both processes killed after a chunk, both restarted with --resume: the sweep ends as the
     uninterrupted one (chunks of one update here, of four there: the same updates)."""
@@ -158,6 +163,7 @@ def test_two_processes_resume_a_killed_sweep(sweeps, tmp_path):
     _assert_metrics_close(want, got)
 
 
+@pytest.mark.slow
 def test_a_killed_process_ends_the_other(tmp_path):
     port = _port()
     args = ["--set", "total_timesteps=400000", "--out", "results/s"]

@@ -101,6 +101,7 @@ def test_scripted_opposite_increments_succeed(fixture, request):
     assert np.all(first_success <= 0.6 * benv.env.cfg.max_episode_steps)
 
 
+@pytest.mark.slow
 def test_brax_training_wrappers_autoreset(kin_env):
     from bottlefarm.mjx_env.wrappers import wrap_for_training
 
@@ -116,23 +117,30 @@ def test_brax_training_wrappers_autoreset(kin_env):
 
 def test_reset_kinematics_match_mjx(thread_env):
     """Without jitter a reset takes the pose's kinematics computed once on the CPU; they are
-    MJX's kinematics of that pose (pitch and friction do not enter them). With jitter the reset
-    computes them in MJX, and its poses move with the drawn offsets."""
+    MJX's kinematics of that pose (pitch and friction do not enter them), in every world."""
     from mujoco import mjx
 
     env = thread_env.env
-    d = jax.jit(env.reset)(jax.random.PRNGKey(0)).pipeline_state
+    d = thread_env.reset(KEYS).pipeline_state
     ref = jax.jit(lambda: mjx.kinematics(env.mjx_model, env._data0.replace(
         qpos=env._qpos0, ctrl=env._qpos0[env._actuated_qpos])))()
     for field in ("qpos", "ctrl", "xpos", "xmat", "xquat", "site_xpos", "site_xmat", "geom_xpos"):
-        np.testing.assert_allclose(getattr(d, field), getattr(ref, field), atol=1e-5, err_msg=field)
+        want = np.broadcast_to(getattr(ref, field), getattr(d, field).shape)
+        np.testing.assert_allclose(getattr(d, field), want, atol=1e-5, err_msg=field)
+
+
+@pytest.mark.slow
+def test_reset_with_jitter_moves_the_poses(thread_env):
+    """With jitter the reset computes the kinematics in MJX, and its poses move with the drawn
+    offsets."""
+    d = thread_env.reset(KEYS).pipeline_state
     jitter = mjx_env.make("unscrew_thread", init_jitter_rad=0.05)
-    dj = jax.jit(jitter.reset)(jax.random.PRNGKey(0)).pipeline_state
+    dj = jax.jit(jax.vmap(jitter.reset))(KEYS).pipeline_state
     moved = np.abs(np.asarray(dj.site_xpos) - np.asarray(d.site_xpos)).max()
     assert 1e-4 < moved < 0.2
 
 
-@pytest.mark.parametrize("fixture", ["kin_env", "thread_env"])
+@pytest.mark.parametrize("fixture", [pytest.param("kin_env", marks=pytest.mark.slow), "thread_env"])
 def test_arm_chains_match_mjx_kinematics_and_jac(fixture, request):
     """The IK's arm-chain FK (`mjx_env.chain`) gives MJX's grasp-site poses (`mjx.kinematics`)
     and `mjx.jac`'s columns of the arm dofs, over random arm configurations of both scenes."""
@@ -162,6 +170,7 @@ def test_arm_chains_match_mjx_kinematics_and_jac(fixture, request):
             np.testing.assert_allclose(a, b, atol=2e-6, err_msg=name)
 
 
+@pytest.mark.slow
 def test_substeps_read_the_sensor_as_mj_step(thread_env):
     """The substeps run without sensors and compute the wrist F/T once at the end: the same
     state and `sensordata` as `n_substeps` plain `mjx.step` calls, after a few control steps
@@ -186,7 +195,7 @@ def test_substeps_read_the_sensor_as_mj_step(thread_env):
                                    err_msg=field)
 
 
-@pytest.mark.parametrize("name", ["thread_env", "kin_env"])
+@pytest.mark.parametrize("name", [pytest.param("thread_env", marks=pytest.mark.slow), "kin_env"])
 def test_step_batch_is_the_vmapped_step(name, request):
     """`step_batch` (the substeps' loop around the vmap) gives `jax.vmap(step)`'s states bit
     for bit, over a few steps of random actions (dynamics with the thread, and kinematic)."""
@@ -199,6 +208,7 @@ def test_step_batch_is_the_vmapped_step(name, request):
     jax.tree_util.tree_map(np.testing.assert_array_equal, s, ref)
 
 
+@pytest.mark.slow
 def test_kinematic_step_state_brings_poses_up_to_date(kin_env):
     """A kinematic step reads its poses from the arm chains and leaves the Data's derived
     fields alone; `mjx.kinematics` on its Data gives the same grasp poses as the step's."""

@@ -69,6 +69,7 @@ def test_vmapped_training_improves_reward(sweeps):
     assert best["ep_rew_mean"] >= reward[2, 1::2].max() - 1e-4  # best over chunk ends
 
 
+@pytest.mark.slow
 def test_quickstart_takes_a_trained_sweep(sweeps, tmp_path):
     """`quickstart --sweep` skips training and runs the rest of the chain on that sweep."""
     out = tmp_path / "qs"
@@ -176,6 +177,7 @@ def test_plot_and_compare_write_files(sweeps, tmp_path, capsys):
     assert summary[0]["best_run"] in range(4) and summary[0]["final_reward_mean"] > -200
 
 
+@pytest.mark.slow
 def test_bench_farm_tiny(sweeps, tmp_path):
     """`bottlefarm bench farm` at tiny sizes (same farm shapes as above: no new compile)."""
     out = tmp_path / "farm.json"

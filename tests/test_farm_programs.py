@@ -5,12 +5,14 @@ import dataclasses
 
 import jax
 import numpy as np
+import pytest
 
 from bottlefarm.train import farm as F
 from bottlefarm.train import ppo, sweep
 from tests.toy_env import ReachEnv
 
 
+@pytest.mark.slow
 def test_two_programs_equal_the_update_scan_and_freeze_a_diverged_run():
     """3 updates of 3 runs (run 2 diverges: lr 1e30) through `Farm.chunk` against
     `jax.vmap(update_chunk)` of the same inputs: the healthy runs' states and metrics agree to

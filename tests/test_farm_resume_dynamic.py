@@ -12,10 +12,13 @@ import pathlib
 
 import jax
 import numpy as np
+import pytest
 
 from bottlefarm.train import farm as F
 from bottlefarm.train import loop, results, sweep, tb_log
 from tests.sweep_checks import assert_same_state, read_scalars
+
+pytestmark = pytest.mark.slow  # a minute or so of compiles; CI runs the slow tier
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 SETS = ["n_runs=1", "ppo.n_envs=2", "ppo.n_steps=8", "ppo.n_epochs=1", "ppo.batch_size=16",

@@ -13,12 +13,17 @@ import pathlib
 import subprocess
 import sys
 
+import pytest
+
 ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+pytestmark = pytest.mark.slow  # a minute or so of compiles; CI runs the slow tier
 
 SCRIPT = r"""
 import faulthandler, sys; faulthandler.dump_traceback_later(240, exit=True)
 import jax, numpy as np
 jax.config.update("jax_compilation_cache_dir", str(ROOT / ".cache" / "jax"))
+from tests.sweep_checks import metric_atol
 from tests.toy_env import ReachEnv
 from bottlefarm.train import farm as F, sweep
 
@@ -48,7 +53,7 @@ assert four["failed"].tolist() == one["failed"].tolist() == [False] * 4 + [True,
 # equal to float32 rounding, not bit for bit. Counters, keys and flags are exact.
 for a, b in zip(four["metrics"], one["metrics"]):
     for k in a:
-        np.testing.assert_allclose(a[k], b[k], rtol=1e-4, atol=1e-5, err_msg=k)
+        np.testing.assert_allclose(a[k], b[k], rtol=1e-4, atol=metric_atol(k), err_msg=k)
 for a, b in zip(jax.tree_util.tree_leaves(four["state"]), jax.tree_util.tree_leaves(one["state"])):
     if np.issubdtype(a.dtype, np.floating):
         np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)

@@ -140,6 +140,7 @@ def test_run_gap_writes_fig11_and_json(opening, kin_env, tmp_path):
     assert 0.05 < saved["rmse_rad"] < 1.5
 
 
+@pytest.mark.slow
 def test_grid_writes_pitch_and_friction_per_world(thread_env):
     env, reset, step, _ = _batched(thread_env)
     pitch = jnp.array([1.5, 2.5, 3.5, 4.5]) * MM_PER_TURN_TO_M_PER_RAD
@@ -153,6 +154,7 @@ def test_grid_writes_pitch_and_friction_per_world(thread_env):
     np.testing.assert_allclose(ratio, np.asarray(pitch), rtol=0.05)
 
 
+@pytest.mark.slow
 def test_grid_covers_every_cell_and_writes_heatmaps(opening, thread_env, tmp_path):
     pol, folder = opening
     P, F = [1.5, 4.5], [0.05, 1.0]

@@ -49,6 +49,7 @@ def opening_zip(tmp_path_factory):
     return path
 
 
+@pytest.mark.slow
 def test_run_writes_files_resumes_and_refuses(opening_zip, tmp_path):
     axes = {"pitch_mm_per_turn": (2.7,), "friction_nm": (0.3,), "latency_steps": (0,), "servo_gain_scale": (1.0, 0.5)}
     res = heldout.run_heldout({"open": opening_zip}, tmp_path, episodes=1, axes=axes, jobs=1, progress=False)

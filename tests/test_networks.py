@@ -13,7 +13,8 @@ from bottlefarm.train.networks import orthogonal
 from tests.toy_env import ReachEnv
 
 
-@pytest.mark.parametrize("shape", [(24, 64), (64, 64), (64, 2), (64, 1), (3, 5)])
+@pytest.mark.parametrize("shape", [(24, 64), (64, 2), *(pytest.param(s, marks=pytest.mark.slow)
+                                                    for s in ((64, 64), (64, 1), (3, 5)))])
 def test_orthogonal_matches_jax_initializer(shape):
     for seed in range(3):
         key = jax.random.PRNGKey(seed)

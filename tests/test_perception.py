@@ -84,7 +84,8 @@ def test_camera_pose_pinocchio_matches_mujoco_and_depth_is_metric(rig):
     assert scene.table_z_at(np.array(C.FULL_TASK_BOTTLE_XY_M)) == pytest.approx(C.TABLE_HEIGHT_M, abs=1e-4)
 
 
-@pytest.mark.parametrize("pair", ["blue-red", "green-yellow", "white-blue", "orange-black"])
+@pytest.mark.parametrize("pair", ["blue-red", "green-yellow", *(pytest.param(p, marks=pytest.mark.slow)
+                                                       for p in ("white-blue", "orange-black"))])
 def test_positions_within_1cm_over_placements(rig, pair):
     model, data, camera, kin = rig
     body_rgba, cap_rgba = COLOUR_PAIRS[pair]

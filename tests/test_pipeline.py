@@ -10,6 +10,8 @@ import pytest
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 
+pytestmark = pytest.mark.slow  # the full task end to end (test_pipeline_unscrew covers the unscrew loop)
+
 
 def _opening_policy_zip(path: pathlib.Path) -> None:
     """An SB3 MlpPolicy whose deterministic action is about (0.4, -0.4): it opens the cap."""

@@ -75,6 +75,7 @@ def test_same_key_gives_identical_metrics(farm):
                               farm["first_chunk"]["train/value_loss"])
 
 
+@pytest.mark.slow
 def test_two_chunks_of_three_equal_one_chunk_of_six(farm):
     start = farm["start"]
     state_3, metrics_a = farm["chunk"](start, CHUNK)
@@ -85,6 +86,7 @@ def test_two_chunks_of_three_equal_one_chunk_of_six(farm):
     assert tree_equal(joined, jax.device_get(metrics_6))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("n_envs, n_steps", [(1, 2048), (16, 128)])
 def test_sb3_sized_update_runs(n_envs, n_steps):
     """SB3's 2048-sample update, from one env (SB3 default) and from 16 envs (our default)."""

@@ -276,6 +276,7 @@ def _run(args: list[str], cwd: pathlib.Path, **env) -> subprocess.CompletedProce
                           text=True, timeout=300, env={**os.environ, "BOTTLEFARM_JAX_CACHE": "off", **env})
 
 
+@pytest.mark.slow
 def test_top_level_has_no_traceback_unless_debug(tmp_path, trained):
     bad = _write(tmp_path, "bad.yaml", "name: x\nppo:\n\tn_envs: 4\n")
     cut = _write(tmp_path, "cut.zip", sb3_zip(tmp_path / "good.zip").read_bytes()[:3000])

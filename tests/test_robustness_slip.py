@@ -2,10 +2,13 @@
 a grip that slips lets the grippers meet Eq. 5 while the cap stays on."""
 
 import numpy as np
+import pytest
 
 from bottlefarm.evaluation import robustness
 from bottlefarm.evaluation.realism import MM_PER_TURN_TO_M_PER_RAD
 from bottlefarm.train import networks
+
+pytestmark = pytest.mark.slow  # a minute or so of compiles; CI runs the slow tier
 
 
 def _opening_params():

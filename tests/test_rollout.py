@@ -7,6 +7,7 @@ import pytest
 from bottlefarm.train import rollout
 
 
+@pytest.mark.slow
 def test_flat_runs_step_equals_the_nested_vmap(kin_env):
     """Under a vmap over runs it steps [R, E] worlds as `vmap(vmap(env.step))` does (the MJX
     Data has zero-size leaves, which the flattening keeps), and an unbatched action is shared."""

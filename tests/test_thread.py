@@ -10,6 +10,7 @@ import sys
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from bottlefarm import mjx_env
 from tests.conftest import BATCH
@@ -92,6 +93,7 @@ print(json.dumps(r.tolist()))
 """
 
 
+@pytest.mark.slow
 def test_mjx_holds_the_thread_at_xla_cpu_optimization_level_3():
     """One process at LLVM -O3 (the suite runs at -O1): 4 worlds, the low pitch among them."""
     repo = pathlib.Path(__file__).resolve().parents[1]

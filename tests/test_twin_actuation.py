@@ -32,6 +32,7 @@ def _twin_run(gym_env, actions, options):
     return np.asarray(rel), info
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("world", [0, 1])
 def test_twin_latency_and_servo_scale_match_mjx(servo_env, world):
     env = servo_env.env

@@ -13,6 +13,8 @@
 #
 # Rows:
 #   env                   bottlefarm bench env, unscrew_thread at 1k, 4k, 16k and 32k worlds
+#   env_ls2               the same at 16k worlds with the default 8 line-search iterations and
+#                         with 2, one after the other (the solver's cost of the grip's convergence)
 #   farm_paper            bench farm, configs/paper.yaml (100 runs DR), with the SB3 baseline
 #   farm_paper_repeat     the same study in a second fresh process, own empty cache, no SB3
 #   farm_paper_warm       the same study on farm_paper's (or study_paper's) filled caches, no SB3
@@ -32,7 +34,7 @@
 # A row's time limit is ROW_S seconds if set (e.g. farm_paper_S=300), else the default below.
 set -o pipefail
 cd "$(dirname "$0")/../.." || exit 1
-ALL="env farm_paper farm_paper_repeat farm_paper_warm farm_kinematic farm_no_dr farm_paper_autotune0
+ALL="env env_ls2 farm_paper farm_paper_repeat farm_paper_warm farm_kinematic farm_no_dr farm_paper_autotune0
 farm_paper_par16 farm_paper_cmdbuf profile_chunk study_paper study_nominal study_full_dr"
 [ $# -eq 0 ] && { sed -n '2,/^set -o/p' "$0" | sed '$d'; exit 2; }
 [ "$1" = all ] && set -- $ALL
@@ -49,12 +51,12 @@ echo "card: $CARD; writing $OUT/ROW_$CARD.json"
 
 # Tiny sizes with SMOKE=1: the same code paths (configs, flags, SB3) in seconds instead of minutes.
 if [ -n "$SMOKE" ]; then
-  ENV_SIZES="4"; ENV_STEPS=2
+  ENV_SIZES="4"; ENV_LS2_SIZES="4"; ENV_STEPS=2
   SETS=(n_runs=2 total_timesteps=128 ppo.n_envs=4 ppo.n_steps=16 ppo.batch_size=32 ppo.n_epochs=2
         chunk_updates=2)
   SB3=(--sb3-steps 64 --sb3-procs 2)
 else
-  ENV_SIZES="1024 4096 16384 32768"; ENV_STEPS=20
+  ENV_SIZES="1024 4096 16384 32768"; ENV_LS2_SIZES="16384"; ENV_STEPS=20
   SETS=()
   SB3=(--sb3-steps 2048)
 fi
@@ -97,6 +99,14 @@ for row in "$@"; do
       cold env
       timeout "$(limit env 400)" python3 -m bottlefarm.cli bench env --batch-sizes $ENV_SIZES \
         --steps $ENV_STEPS --out "$OUT/env_$CARD.json" 2>&1 | nowarp ;;
+    env_ls2)  # both settings at the same width in the same call, one JSON
+      cold env_ls2
+      for ls in 8 2; do
+        timeout "$(limit env_ls2 150)" python3 -m bottlefarm.cli bench env --batch-sizes $ENV_LS2_SIZES \
+          --steps $ENV_STEPS --set mjx_ls_iterations=$ls --out "$CACHE/env_ls$ls.json" 2>&1 | nowarp || break
+      done && python3 -c "import json, sys; json.dump({'benchmark': 'env_ls', 'ls8': json.load(open(sys.argv[1])),
+          'ls2': json.load(open(sys.argv[2]))}, open(sys.argv[3], 'w'), indent=2)" \
+          "$CACHE/env_ls8.json" "$CACHE/env_ls2.json" "$OUT/env_ls2_$CARD.json" ;;
     farm_paper) cold farm_paper; farm farm_paper "$(limit farm_paper 300)" paper "${SB3[@]}" ;;
     farm_paper_repeat) cold farm_paper_repeat; farm farm_paper_repeat "$(limit farm_paper_repeat 150)" paper --no-sb3 ;;
     farm_paper_warm)  # on the caches of farm_paper, or of study_paper (the same study) where that ran instead

@@ -1,0 +1,89 @@
+"""The studies' table of docs/benchmarks.md, from the `bench farm` JSONs under results/bench/:
+
+    python3 scripts/bench_table.py [results/bench]
+
+One row per study (the cold row's JSON; the warm column from the `_warm` JSON of the same study
+on the same card where there is one): physics steps, bare `mjx.step` rate at the study's width,
+the floor (physics steps / bare rate), the measured cold and warm wall-clock, cold / floor, the
+card, the date and the JSONs. A JSON from before the floor was measured shows '-' there; its
+physics steps are its env steps times the config's physics steps per control step.
+"""
+
+from __future__ import annotations
+
+import json
+import pathlib
+import sys
+
+# (label, cold JSON stem, warm JSON stem or None): the stems without the card suffix.
+STUDIES = [
+    ("DR, `unscrew_thread` (`paper.yaml`)", "farm_paper", "farm_paper_warm"),
+    ("DR, trained with every result written", "study_paper", None),
+    ("no DR, `unscrew_thread` (`paper_nominal.yaml`)", "study_nominal", None),
+    ("full DR, `unscrew_thread` (`paper_full_dr.yaml`)", "study_full_dr", None),
+    ("kinematic `unscrew` (`paper_kinematic.yaml`)", "farm_kinematic", None),
+    ("`unscrew` with arm dynamics (`paper_no_dr.yaml`)", "farm_no_dr", None),
+]
+HEADER = ("| study (config) | physics steps | bare `mjx.step` rate | floor | cold | warm | cold / floor "
+          "| card | date | JSON |\n|---|---|---|---|---|---|---|---|---|---|")
+
+
+def _card(device: str) -> str:
+    """'NVIDIA H100 80GB HBM3' -> 'H100'."""
+    words = [w for w in device.replace("NVIDIA", "").split() if any(c.isdigit() for c in w)]
+    return words[0] if words else device
+
+
+def _num(v, fmt: str, unit: str = "") -> str:
+    return "-" if v is None else format(v, fmt) + unit
+
+
+def _physics_steps(doc: dict) -> int:
+    """The study's physics steps: env steps x physics steps per control step (none when kinematic)."""
+    f = doc["farm"]
+    if "physics_steps" in f:
+        return f["physics_steps"]
+    from bottlefarm.mjx_env.task import TaskConfig
+
+    over = doc["sweep"].get("env_overrides") or {}
+    if over.get("mode") == "kinematic":
+        return 0
+    return f["env_steps"] * over.get("n_substeps", TaskConfig.n_substeps)
+
+
+def rows(bench: pathlib.Path) -> list[str]:
+    out = []
+    for label, cold, warm in STUDIES:
+        for path in sorted(bench.glob(f"{cold}_*.json")):
+            card_suffix = path.stem[len(cold) + 1:]
+            if not card_suffix.isalnum():  # e.g. farm_paper_repeat_h100 under farm_paper
+                continue
+            doc = json.loads(path.read_text())
+            f = doc["farm"]
+            warm_path = bench / f"{warm}_{card_suffix}.json" if warm else None
+            warm_s = None
+            if warm_path is not None and warm_path.is_file():
+                warm_s = json.loads(warm_path.read_text())["farm"]["wall_s"]
+            rate = f.get("bare_rate_steps_per_s")
+            worlds = f" at {f['bare_worlds']:,} worlds" if "bare_worlds" in f else ""
+            jsons = f"`{path.name}`" + (f", `{warm_path.name}`" if warm_s is not None else "")
+            out.append(
+                f"| {label} | {_physics_steps(doc) / 1e6:.1f} M "
+                f"| {_num(rate and rate / 1e6, '.2f', ' M/s')}{worlds} "
+                f"| {_num(f.get('floor_s'), '.1f', ' s')} | **{f['wall_s']:.1f} s** | {_num(warm_s, '.1f', ' s')} "
+                f"| {_num(f.get('ratio'), '.2f', 'x')} | {_card(f['device'])} | {doc.get('date', '-')} | {jsons} |")
+    return out
+
+
+def main(argv: list[str]) -> int:
+    bench = pathlib.Path(argv[0] if argv else "results/bench")
+    if not bench.is_dir():
+        print(f"bench_table: no folder {bench}", file=sys.stderr)
+        return 2
+    print(HEADER)
+    print("\n".join(rows(bench)))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
