@@ -101,10 +101,12 @@ for row in "$@"; do
         --steps $ENV_STEPS --out "$OUT/env_$CARD.json" 2>&1 | nowarp ;;
     env_ls2)  # both settings at the same width in the same call, one JSON
       cold env_ls2
+      ok=1
       for ls in 8 2; do
         timeout "$(limit env_ls2 150)" python3 -m bottlefarm.cli bench env --batch-sizes $ENV_LS2_SIZES \
-          --steps $ENV_STEPS --set mjx_ls_iterations=$ls --out "$CACHE/env_ls$ls.json" 2>&1 | nowarp || break
-      done && python3 -c "import json, sys; json.dump({'benchmark': 'env_ls', 'ls8': json.load(open(sys.argv[1])),
+          --steps $ENV_STEPS --set mjx_ls_iterations=$ls --out "$CACHE/env_ls$ls.json" 2>&1 | nowarp || { ok=; break; }
+      done
+      [ -n "$ok" ] && python3 -c "import json, sys; json.dump({'benchmark': 'env_ls', 'ls8': json.load(open(sys.argv[1])),
           'ls2': json.load(open(sys.argv[2]))}, open(sys.argv[3], 'w'), indent=2)" \
           "$CACHE/env_ls8.json" "$CACHE/env_ls2.json" "$OUT/env_ls2_$CARD.json" ;;
     farm_paper) cold farm_paper; farm farm_paper "$(limit farm_paper 300)" paper "${SB3[@]}" ;;
