@@ -47,8 +47,6 @@ def kin_env():
     return batched("unscrew", mode="kinematic")
 
 
-
-
 def pytest_collection_modifyitems(items):
     """Under pytest-xdist (`scripts/test.sh` runs two workers with `--dist loadgroup`) a group runs
     on one worker: every test of one session env (it compiles once per suite, not per worker),
