@@ -164,11 +164,12 @@ def test_two_processes_resume_a_killed_sweep(sweeps, tmp_path):
 
 
 @pytest.mark.slow
-def test_a_killed_process_ends_the_other(tmp_path):
+def test_a_killed_process_ends_the_other(sweeps, tmp_path):
+    base, _ = sweeps  # its compilation cache: the same programs, a longer sweep
     port = _port()
     args = ["--set", "total_timesteps=400000", "--out", "results/s"]
-    p0 = _train(tmp_path / "p0", args, tmp_path / "cache", (port, 2, 0))
-    p1 = _train(tmp_path / "p1", args, tmp_path / "cache", (port, 2, 1))
+    p0 = _train(tmp_path / "p0", args, base / "cache", (port, 2, 0))
+    p1 = _train(tmp_path / "p1", args, base / "cache", (port, 2, 1))
     try:
         _wait_for_a_chunk([p0, p1], tmp_path / "p0")
         p1.send_signal(signal.SIGKILL)

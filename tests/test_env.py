@@ -172,24 +172,28 @@ def test_arm_chains_match_mjx_kinematics_and_jac(fixture, request):
 
 @pytest.mark.slow
 def test_substeps_read_the_sensor_as_mj_step(thread_env):
-    """The substeps run without sensors and compute the wrist F/T once at the end: the same
-    state and `sensordata` as `n_substeps` plain `mjx.step` calls, after a few control steps
-    of random actions with the thread loaded."""
+    """The substeps run without sensors and compute the wrist F/T once at the end: a control
+    step's physics gives the same state and `sensordata` as `n_substeps` plain `mjx.step` calls
+    from the step's commands, after a few control steps of random actions with the thread
+    loaded. (The reference is the one program compiled here: the step is the session's.)"""
     from mujoco import mjx
 
     env = thread_env.env
     s = thread_env.step(thread_env.reset(KEYS), jnp.ones((BATCH, 2)))
-    for a in jax.random.uniform(jax.random.PRNGKey(2), (3, BATCH, 2), minval=-1, maxval=1):
+    actions = jax.random.uniform(jax.random.PRNGKey(2), (4, BATCH, 2), minval=-1, maxval=1)
+    for a in actions[:-1]:
         s = thread_env.step(s, a)
-    d, params = s.pipeline_state, randomize.WorldParams(s.info["pitch"], s.info["friction"])
+    ours = thread_env.step(s, actions[-1]).pipeline_state
+    # The step's commands are its `ctrl`; the physics starts from the previous state with them.
+    start = s.pipeline_state.replace(ctrl=ours.ctrl)
 
-    def both(d, params):
-        m = env.world_model(params)
-        ref = jax.lax.fori_loop(0, env.cfg.n_substeps, lambda _, dd: mjx.step(m, dd), d)
-        return env._substeps(params, d, batched=False), ref
+    def reference(d, info):
+        m = env.world_model(env.state_world(info))
+        return jax.lax.fori_loop(0, env.cfg.n_substeps, lambda _, dd: mjx.step(m, dd), d)
 
-    ours, ref = jax.jit(jax.vmap(both))(d, params)
+    ref = jax.jit(jax.vmap(reference))(start, s.info)
     assert np.abs(np.asarray(ref.sensordata)).max() > 1.0  # the wrists carry load
+    assert np.abs(np.asarray(ours.qpos) - np.asarray(s.pipeline_state.qpos)).max() > 1e-4  # it moved
     for field in ("qpos", "qvel", "sensordata", "site_xpos"):
         np.testing.assert_allclose(getattr(ours, field), getattr(ref, field), atol=1e-5, rtol=1e-5,
                                    err_msg=field)

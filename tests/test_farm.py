@@ -69,22 +69,44 @@ def test_vmapped_training_improves_reward(sweeps):
     assert best["ep_rew_mean"] >= reward[2, 1::2].max() - 1e-4  # best over chunk ends
 
 
-@pytest.mark.slow
-def test_quickstart_takes_a_trained_sweep(sweeps, tmp_path):
-    """`quickstart --sweep` skips training and runs the rest of the chain on that sweep."""
-    out = tmp_path / "qs"
-    argv = ["quickstart", "--sweep", str(sweeps["a"]), "--out", str(out),
-            "--pipeline-runs", "1", "--gap-runs", "2"]
-    assert cli.main(argv) == 0
-    summary = json.loads((out / "summary.json").read_text())
-    assert summary["trained_here"] is False and summary["artifacts"]["sweep"] == str(sweeps["a"])
-    assert summary["train"]["runs"] == 4 and summary["deployed_run"] in range(4)
-    assert not (out / "sweep").exists()
+def _assert_quickstart_artifacts(summary: dict) -> None:
+    """Every artifact of a quickstart run with one full-task run is there and not empty."""
     assert [pathlib.Path(p).name for p in summary["artifacts"]["rrd"]] == ["run_00.rrd"]
     for artifact in ("fig10", "compare", "policy", "table1", "table1_json", "rrd", "fig11", "gap",
                      "summary"):
         paths = summary["artifacts"][artifact]
         assert all(pathlib.Path(p).stat().st_size > 0 for p in (paths if isinstance(paths, list) else [paths]))
+
+
+@pytest.mark.slow
+def test_quickstart_runs_the_whole_chain(sweeps, tmp_path):
+    """`bottlefarm quickstart` (the README's main job) trains configs/quick.yaml, here at this
+    module's shapes (no new compile) and a small budget, then runs every later step."""
+    out = tmp_path / "qs"
+    argv = ["quickstart", "--out", str(out), *[x for s in SETS[:1] for x in ("--set", s)],
+            "--set", "total_timesteps=2048", "--set", "chunk_updates=2", "--pipeline-runs", "1", "--gap-runs", "2"]
+    assert cli.main(argv) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["device"] == "cpu" and summary["config"] == "configs/quick.yaml" and summary["trained_here"]
+    assert summary["train"]["runs"] == 4 and summary["train"]["failed_runs"] == []
+    assert json.loads((out / "sweep/status.json").read_text())["done"]
+    assert summary["artifacts"]["sweep"] == str(out / "sweep") and summary["deployed_run"] in range(4)
+    _assert_quickstart_artifacts(summary)
+    assert cli.main(argv) == 2  # the folder holds results: refused without --force
+
+
+@pytest.mark.slow
+def test_quickstart_takes_a_trained_sweep(sweeps, tmp_path):
+    """`quickstart --sweep` skips training and runs the rest of the chain on that sweep."""
+    out = tmp_path / "qs"
+    argv = ["quickstart", "--sweep", str(sweeps["a"]), "--out", str(out),
+            "--pipeline-runs", "1", "--gap-runs", "1"]
+    assert cli.main(argv) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["trained_here"] is False and summary["artifacts"]["sweep"] == str(sweeps["a"])
+    assert summary["train"]["runs"] == 4 and summary["deployed_run"] in range(4)
+    assert not (out / "sweep").exists()
+    _assert_quickstart_artifacts(summary)
 
 
 def test_diverged_run_is_isolated(sweeps):
