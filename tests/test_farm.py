@@ -83,8 +83,8 @@ def test_quickstart_runs_the_whole_chain(sweeps, tmp_path):
     """`bottlefarm quickstart` (the README's main job) trains configs/quick.yaml, here at this
     module's shapes (no new compile) and a small budget, then runs every later step."""
     out = tmp_path / "qs"
-    argv = ["quickstart", "--out", str(out), *[x for s in SETS[:1] for x in ("--set", s)],
-            "--set", "total_timesteps=2048", "--set", "chunk_updates=2", "--pipeline-runs", "1", "--gap-runs", "1"]
+    argv = ["quickstart", "--out", str(out), "--set", "n_runs=4", "--set", "total_timesteps=2048",
+            "--set", "chunk_updates=2", "--pipeline-runs", "1", "--gap-runs", "1"]
     assert cli.main(argv) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["device"] == "cpu" and summary["config"] == "configs/quick.yaml" and summary["trained_here"]
