@@ -82,6 +82,7 @@ def _assert_quickstart_artifacts(summary: dict) -> None:
 def test_quickstart_runs_the_whole_chain(sweeps, tmp_path):
     """`bottlefarm quickstart` (the README's main job) trains configs/quick.yaml, here at this
     module's shapes (no new compile) and a small budget, then runs every later step."""
+    del sweeps  # asked for only so that this module's programs are compiled before
     out = tmp_path / "qs"
     argv = ["quickstart", "--out", str(out), "--set", "n_runs=4", "--set", "total_timesteps=2048",
             "--set", "chunk_updates=2", "--pipeline-runs", "1", "--gap-runs", "1"]
