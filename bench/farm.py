@@ -119,6 +119,7 @@ def _sb3_worker(env_name: str, overrides: dict, ppo: dict, steps: int, seed: int
     """One SB3 PPO run on the CPU twin for `steps` env steps (runs in a spawned process)."""
     import torch
     from stable_baselines3 import PPO
+    from stable_baselines3.common.logger import Logger
 
     from bottlefarm import mjx_env
 
@@ -133,6 +134,8 @@ def _sb3_worker(env_name: str, overrides: dict, ppo: dict, steps: int, seed: int
         policy_kwargs={"net_arch": list(ppo["hidden_sizes"]), "log_std_init": ppo["log_std_init"]},
         verbose=0,
     )
+    # A logger of our own: SB3's default makes a folder under /tmp on every learn() call.
+    model.set_logger(Logger(folder=None, output_formats=[]))
     t0 = time.perf_counter()
     model.learn(total_timesteps=steps)
     wall = time.perf_counter() - t0
