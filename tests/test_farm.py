@@ -201,9 +201,13 @@ def test_plot_and_compare_write_files(sweeps, tmp_path, capsys):
 
 
 @pytest.mark.slow
-def test_bench_farm_tiny(sweeps, tmp_path):
-    """`bottlefarm bench farm` at tiny sizes (same farm shapes as above: no new compile)."""
+def test_bench_farm_tiny(sweeps, tmp_path, monkeypatch):
+    """`bottlefarm bench farm` at tiny sizes (same farm shapes as above: no new compile). The SB3
+    processes leave no log folders behind (SB3's default logger makes one per `learn()` call)."""
     out = tmp_path / "farm.json"
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    monkeypatch.setenv("TMPDIR", str(tmp))  # the spawned SB3 processes' tempfile.gettempdir()
     assert cli.main(["bench", "farm", "--config", str(ROOT / "configs/quick.yaml"),
                      "--set", "chunk_updates=2", "--runs", "4", "--timesteps", "2048",
                      "--sb3-steps", "64", "--sb3-procs", "2", "--out", str(out)]) == 0
@@ -223,3 +227,4 @@ def test_bench_farm_tiny(sweeps, tmp_path):
     assert [r["env_steps"] for r in sb3["parallel"]["runs"]] == [64, 64]
     assert sb3["alone"]["env_steps_per_s"] > 0
     assert sb3["study_env_steps"] == 4 * 2048 and sb3["ten_million_steps_s_extrapolated"] > 0
+    assert not list(tmp.glob("SB3-*"))
