@@ -19,12 +19,12 @@ def mjx_episodes(params, scene: str, overrides: dict, n_episodes: int, seed: int
     from bottlefarm.train import networks
 
     if batched is None:
-        env = mjx_env.make(scene, **overrides)
-        reset, step = jax.jit(jax.vmap(env.reset)), jax.jit(env.step_batch)
-        width = n_episodes
-    else:
-        env, reset, step, width = batched
-    act = jax.jit(lambda o: jnp.clip(networks.policy_mean(params, o), -1.0, 1.0))
+        batched = mjx_env.jit_batched(mjx_env.make(scene, **overrides), n_episodes)
+    env, reset, step, width = batched
+    params = jax.tree_util.tree_map(jnp.asarray, params)
+
+    def act(obs):
+        return networks.jit_deterministic_action(params, obs)
     n_total = -(-n_episodes // width) * width
     keys = jax.random.split(jax.random.PRNGKey(seed), n_total)
     succ, pitch, fric, steps = [], [], [], []

@@ -137,10 +137,9 @@ def sim_curves(params, env_name: str, overrides: dict, runs: int, seed: int = 0,
     from bottlefarm.train import networks
 
     if batched is None:
-        env = mjx_env.make(env_name, **overrides)
-        batched = (env, jax.jit(jax.vmap(env.reset)), jax.jit(env.step_batch), runs)
+        batched = mjx_env.jit_batched(mjx_env.make(env_name, **overrides), runs)
     env, reset, step, width = batched
-    act = jax.jit(lambda p, o: jnp.clip(networks.policy_mean(p, o), -1.0, 1.0))
+    act = networks.jit_deterministic_action
     params = jax.tree_util.tree_map(jnp.asarray, params)
     n_total = -(-runs // width) * width
     keys = jax.random.split(jax.random.PRNGKey(seed), n_total)

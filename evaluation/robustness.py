@@ -65,12 +65,10 @@ def world_table(pitches_mm: np.ndarray, frictions_nm: np.ndarray, episodes: int)
 def make_batched(env_overrides: Mapping[str, Any] | None, width: int):
     """`(env, reset, step, width)` for `unscrew_thread`, jitted and vmapped over `width` worlds."""
     policies.prepare_jax()
-    import jax
-
     from bottlefarm import mjx_env
 
     env = mjx_env.make(ENV, **dict(DEFAULT_ENV_OVERRIDES if env_overrides is None else env_overrides))
-    return env, jax.jit(jax.vmap(env.reset)), jax.jit(env.step_batch), width
+    return mjx_env.jit_batched(env, width)
 
 
 def grid_episodes(params, pitch_m_per_rad: np.ndarray, friction_nm: np.ndarray, batched,
@@ -83,11 +81,12 @@ def grid_episodes(params, pitch_m_per_rad: np.ndarray, friction_nm: np.ndarray, 
     import jax.numpy as jnp
 
     from bottlefarm.mjx_env import episodes
+    from bottlefarm.train import networks
 
     env, reset, step, width = batched
     if not env.has_thread:
         raise ValueError(f"the grid needs an env with the thread (unscrew_thread), got scene {env.scene!r}")
-    act = _act()
+    act = networks.jit_deterministic_action
     params = jax.tree_util.tree_map(jnp.asarray, params)
     n = len(pitch_m_per_rad)
     n_total = -(-n // width) * width
@@ -144,21 +143,6 @@ the grippers by about 0.25 rad per N*m of cap friction when Eq. 5 is met (0.01 r
 0.33 rad at 1.5 N*m, i.e. still 89 % of the turn), while a grip that slips leaves the cap far
 behind (a 0.15 N*m grip on a 1 N*m cap: it hardly turns)."""
 SIDES = ("sim", "real")
-
-_ACT = None
-
-
-def _act():
-    global _ACT
-    if _ACT is None:
-        import jax
-        import jax.numpy as jnp
-
-        from bottlefarm.train import networks
-
-        _ACT = jax.jit(lambda p, o: jnp.clip(networks.policy_mean(p, o), -1.0, 1.0))
-    return _ACT
-
 
 def _training_box(pol: policies.LoadedPolicy) -> dict[str, list[float]] | None:
     """The policy's training pitch (mm/turn) and friction ranges, if it trained with the thread."""

@@ -25,6 +25,19 @@ def make(name: str, **overrides):
     return UnscrewEnv(name, task.make_task_config(**overrides))
 
 
+def jit_batched(env, width: int) -> tuple:
+    """`(env, reset, step, width)`: `env`'s reset and step jitted and vmapped over `width`
+    worlds, as the evaluations' `batched` arguments take them (one compile serves every batch
+    of that width); compiled with `xla.HOST_COMPILER_OPTIONS` on a CPU."""
+    import jax
+
+    from bottlefarm.mjx_env.xla import host_compiler_options
+
+    options = host_compiler_options()
+    return (env, jax.jit(jax.vmap(env.reset), compiler_options=options),
+            jax.jit(env.step_batch, compiler_options=options), width)
+
+
 def make_gym(name: str, **overrides):
     """The CPU MuJoCo twin of `make(name)` as a Gymnasium env."""
     if name not in ENV_NAMES:

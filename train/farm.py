@@ -53,6 +53,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from bottlefarm.mjx_env.xla import HOST_COMPILER_OPTIONS
 from bottlefarm.train import cache, ppo, rollout
 from bottlefarm.train.cache import ProgramCache
 from bottlefarm.train.config import PPOHParams
@@ -60,12 +61,6 @@ from bottlefarm.train.sweep import RUN_RANGE_KEYS, SweepConfig, run_dr_ranges, t
 
 MESH_AXIS = "runs"
 _INIT_TRACE_LOCK = threading.Lock()
-
-HOST_COMPILER_OPTIONS = {"xla_backend_optimization_level": 1}
-"""XLA options of the programs compiled for a CPU: the init (always on the host CPU) and, on a
-machine without an accelerator, `collect` and `learn`. LLVM at -O1 instead of XLA's default -O3:
-these programs compile markedly faster and run about as fast, and a short CPU sweep spends
-more of its time compiling than training."""
 
 
 @dataclasses.dataclass(frozen=True)

@@ -120,6 +120,16 @@ def policy_mean(params: Params, obs: jax.Array) -> jax.Array:
     return _dense(params["action_net"], _mlp(params["mlp_extractor"]["policy_net"], obs))
 
 
+def deterministic_action(params: Params, obs: jax.Array) -> jax.Array:
+    """The action the env receives from the deterministic policy: the mean clipped to the
+    action box [-1, 1] (SB3 `predict(obs, deterministic=True)`)."""
+    return jnp.clip(policy_mean(params, obs), -1.0, 1.0)
+
+
+jit_deterministic_action = jax.jit(deterministic_action)
+"""`deterministic_action` jitted: one compile per observation shape, whatever the params."""
+
+
 def value(params: Params, obs: jax.Array) -> jax.Array:
     """State value V(s), [..., obs_size] -> [...] (SB3 `predict_values(obs).flatten()`)."""
     latent_vf = _mlp(params["mlp_extractor"]["value_net"], obs)
