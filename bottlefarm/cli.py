@@ -35,9 +35,15 @@ def _train(args: argparse.Namespace) -> int:
     cfg = _sweep_config(args)
     from bottlefarm.train import distributed
 
-    if distributed.initialize() > 1 and args.trainer == "brax":
+    processes = distributed.initialize()
+    if processes > 1 and args.trainer == "brax":
         raise UserError("--trainer brax trains on one process; unset JAX_COORDINATOR_ADDRESS, "
                         "JAX_NUM_PROCESSES and JAX_PROCESS_ID (or use the farm)")
+    if processes == 1 and args.trainer == "farm":
+        from bottlefarm.mjx_env.xla import split_host_cpu
+        from bottlefarm.train.sweep import cpu_device_limit
+
+        split_host_cpu(cpu_device_limit(cfg))
     if args.trainer == "brax":
         from bottlefarm.train import brax_ppo
 

@@ -2,21 +2,32 @@
 
 train a sweep (configs/quick.yaml on a CPU, configs/paper.yaml where a GPU is seen) -> Fig. 10
 -> seed comparison -> deploy the best run to an SB3 zip -> full-task pipeline (Table 1, .rrd)
--> sim-to-real gap (Fig. 11). Everything goes under one folder (default results/quickstart),
-which is never overwritten without --force. `--sweep DIR` starts from a sweep trained before
-(e.g. `configs/paper.yaml` trained on a GPU elsewhere and copied here) instead of training one.
+and, beside it, the sim-to-real gap (Fig. 11). Everything goes under one folder (default
+results/quickstart), which is never overwritten without --force. `--sweep DIR` starts from a
+sweep trained before (e.g. `configs/paper.yaml` trained on a GPU elsewhere and copied here)
+instead of training one.
+
+On a CPU the kinematic quick sweep trains on one JAX device per core (`mjx_env.xla.split_host_cpu`).
+The later steps' start-up runs beside the training: once the sweep's programs are compiled
+(the compiles keep both cores of a small machine busy; the training itself leaves one mostly
+free), the pipeline's planning server starts in its own process and a daemon thread imports
+torch, SB3 and the steps' modules (about 6 s on a 2-core CPU). The gap runs in a thread beside
+the pipeline: both mostly wait on compiled code (XLA, MuJoCo) that releases the GIL.
 """
 
 from __future__ import annotations
 
+import concurrent.futures as cf
+import importlib
 import importlib.util
 import json
 import pathlib
 import shutil
+import threading
 import time
 
 from bottlefarm.common.errors import UserError
-from bottlefarm.mjx_env.xla import prepare_jax
+from bottlefarm.mjx_env.xla import prepare_jax, split_host_cpu
 
 # What the steps after training import, found before any compile (so a missing one fails
 # at once) but not imported: OMPL 1.7.0's wheel segfaults at interpreter exit after any
@@ -24,6 +35,12 @@ from bottlefarm.mjx_env.xla import prepare_jax
 STEP_MODULES = {"stable_baselines3": "deploy", "torch": "deploy", "pinocchio": "pipeline (pin)",
                 "ompl": "pipeline (ompl==1.7.0)", "cv2": "pipeline (opencv-python-headless)",
                 "rerun": "pipeline (rerun-sdk)", "matplotlib": "figures"}
+
+
+# Imported in the background while the sweep trains. torch.optim loads torch._dynamo with the
+# first optimizer (SB3's PPO builds one), about half of torch's import time.
+WARM_MODULES = ("torch", "torch._dynamo", "stable_baselines3", "bottlefarm.deploy.export",
+                "bottlefarm.pipeline.run", "bottlefarm.evaluation.gap")
 
 
 class MissingDependencyError(UserError, RuntimeError):
@@ -64,6 +81,25 @@ def check_dependencies() -> None:
             + "; install the project with `pip install -e .` (see the README's first command)")
 
 
+def prepare_later_steps() -> threading.Thread:
+    """Start the pipeline's planning server and import `WARM_MODULES` in a daemon thread (see
+    the module doc); returns the thread. A failure here is left for the step that needs the
+    module to report."""
+    def load():
+        try:
+            from bottlefarm.pipeline import planning
+
+            planning.start_server()
+            for name in WARM_MODULES:
+                importlib.import_module(name)
+        except Exception:  # noqa: BLE001 - the step itself raises it again, with its context
+            pass
+
+    thread = threading.Thread(target=load, name="quickstart-imports", daemon=True)
+    thread.start()
+    return thread
+
+
 def _gpu_present() -> bool:
     import jax
 
@@ -82,9 +118,11 @@ def main(out: str = "results/quickstart", config: str | None = None, sets: list[
             raise SweepFolderError("--sweep takes a trained sweep: --config and --set only "
                                    "apply to the training it skips")
         trained = check_sweep_folder(pathlib.Path(sweep))
-    from bottlefarm.train.sweep import load_sweep
+    from bottlefarm.train.sweep import cpu_device_limit, load_sweep
 
     root = pathlib.Path(out)
+    if sweep is None:  # before JAX's first device query; the CPU's sweep sets the count
+        split_host_cpu(cpu_device_limit(load_sweep(config or "configs/quick.yaml", sets or [])))
     gpu = _gpu_present()
     if sweep is None:
         config = config or ("configs/paper.yaml" if gpu else "configs/quick.yaml")
@@ -115,10 +153,11 @@ def main(out: str = "results/quickstart", config: str | None = None, sets: list[
 
     if sweep is None:
         status = step(f"train {cfg.n_runs} runs x {cfg.total_timesteps} steps ({config})",
-                      lambda: run_sweep(cfg))
+                      lambda: run_sweep(cfg, on_compiled=prepare_later_steps))
     else:
         status = trained
         print(f"\n== trained before: {cfg.n_runs} runs x {cfg.total_timesteps} steps ({folder}) ==")
+        prepare_later_steps()
 
     from bottlefarm.train import plots
 
@@ -131,15 +170,23 @@ def main(out: str = "results/quickstart", config: str | None = None, sets: list[
     zip_path = root / "policy.zip"
     deployed = step("deploy the best run to SB3", lambda: export.deploy_run(folder, zip_path))
 
+    from bottlefarm.evaluation import gap
     from bottlefarm.pipeline import run as pipeline_run
 
-    table = step(f"full-task pipeline x {pipeline_runs}", lambda: pipeline_run.run_pipeline(
-        str(zip_path), pipeline_run.PipelineConfig(runs=pipeline_runs, out_dir=str(root / "pipeline"))))
+    def timed_gap():
+        s = time.perf_counter()
+        result = gap.run_gap(zip_path, runs=gap_runs, out_dir=root / "gap")
+        return result, time.perf_counter() - s
 
-    from bottlefarm.evaluation import gap
-
-    gap_result = step(f"sim-to-real gap x {gap_runs}",
-                      lambda: gap.run_gap(zip_path, runs=gap_runs, out_dir=root / "gap"))
+    with cf.ThreadPoolExecutor(max_workers=1, thread_name_prefix="quickstart-gap") as pool:
+        pending_gap = pool.submit(timed_gap)  # prints nothing: the pipeline's lines stay whole
+        table = step(f"full-task pipeline x {pipeline_runs} (the sim-to-real gap x {gap_runs} beside it)",
+                     lambda: pipeline_run.run_pipeline(
+                         str(zip_path), pipeline_run.PipelineConfig(runs=pipeline_runs,
+                                                                    out_dir=str(root / "pipeline"))))
+        gap_name = f"sim-to-real gap x {gap_runs}"
+        gap_result, gap_s = step(gap_name, pending_gap.result)
+        times[gap_name] = gap_s  # its own run time, not the wait after the pipeline
 
     summary = {
         "device": "gpu" if gpu else "cpu", "config": config, "trained_here": sweep is None,

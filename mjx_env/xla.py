@@ -7,7 +7,8 @@ ones; it only touches the CPU backend) and sets the `MUJOCO_GL` default
 (`assets.gl.default_mujoco_gl`: EGL where libEGL is installed). Every entry point calls it:
 `bottlefarm`, `mjx_env.make`, the tests.
 
-`HOST_COMPILER_OPTIONS` are the XLA options of every program this project compiles for a CPU.
+`HOST_COMPILER_OPTIONS` are the XLA options of every program this project compiles for a CPU;
+`split_host_cpu` gives a sweep trained without an accelerator one JAX device per core.
 """
 
 from __future__ import annotations
@@ -49,3 +50,28 @@ def prepare_jax() -> bool:
     if not has_flag:
         os.environ["XLA_FLAGS"] = f"{flags} {CPU_SCHEDULER_FLAG}".strip()
     return True
+
+
+def split_host_cpu(max_devices: int) -> int | None:
+    """Split this host's CPU into min(cores, `max_devices`) JAX devices before JAX's backends
+    start, so that without an accelerator the farm shards its runs over the cores: each device
+    steps its runs in a thread of its own, where one device's programs keep little more than one
+    core busy (on 2 cores the quick sweep's chunks take about 55 % of the time). The runs'
+    results agree with one device's to float32 rounding (`train.farm`), which a long training
+    can amplify. `train.sweep.cpu_device_limit` says how many a sweep may use.
+
+    Leaves the count alone (returns None) where the user set one (`JAX_NUM_CPU_DEVICES`, XLA's
+    `--xla_force_host_platform_device_count`) or JAX's backends have started already (a caller
+    that used JAX before, such as a test process); with an accelerator the extra CPU devices
+    stay idle. Returns the count set."""
+    chosen = "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", "")
+    if chosen or os.environ.get("JAX_NUM_CPU_DEVICES"):
+        return None
+    count = max(1, min(len(os.sched_getaffinity(0)), max_devices))
+    import jax
+
+    try:
+        jax.config.update("jax_num_cpu_devices", count)
+    except RuntimeError:  # "should be updated before backends are initialized"
+        return None
+    return count

@@ -1,4 +1,5 @@
 import os
+import pathlib
 
 import pytest
 
@@ -45,6 +46,28 @@ def test_entry_points_set_the_cpu_scheduler_flag_before_jax():
     code = ("import os\nfrom bottlefarm import mjx_env\nmjx_env.make('unscrew', mode='kinematic')\n"
             "print(os.environ['XLA_FLAGS'])")
     assert _fresh_python(code, {}) == CPU_SCHEDULER_FLAG
+
+
+def test_split_host_cpu_gives_one_device_per_core_unless_the_count_is_chosen():
+    code = ("from bottlefarm.mjx_env.xla import prepare_jax, split_host_cpu\nprepare_jax()\n"
+            "n = split_host_cpu({limit})\nimport jax\nprint(n, jax.device_count())")
+    cores = len(os.sched_getaffinity(0))
+    assert _fresh_python(code.format(limit=64), {}) == f"{cores} {cores}"
+    assert _fresh_python(code.format(limit=1), {}) == "1 1"
+    assert _fresh_python(code.format(limit=64), {"JAX_NUM_CPU_DEVICES": "3"}) == "None 3"
+    forced = {"XLA_FLAGS": "--xla_force_host_platform_device_count=3"}
+    assert _fresh_python(code.format(limit=64), forced) == "None 3"
+    late = code.replace("n = split_host_cpu", "import jax\njax.devices()\nn = split_host_cpu")
+    assert _fresh_python(late.format(limit=64), {}) == "None 1"  # JAX already started: left alone
+
+
+def test_cpu_device_limit_splits_only_sweeps_without_physics():
+    from bottlefarm.train import sweep
+
+    root = pathlib.Path(__file__).resolve().parents[1]
+    assert sweep.cpu_device_limit(sweep.load_sweep(root / "configs/quick.yaml", ["n_runs=5"])) == 5
+    for name in ("paper.yaml", "paper_no_dr.yaml", "paper_full_dr.yaml"):
+        assert sweep.cpu_device_limit(sweep.load_sweep(root / "configs" / name, [])) == 1
 
 
 def test_prepare_jax_after_jax_warns_when_the_flag_is_missing(monkeypatch):

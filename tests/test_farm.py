@@ -110,6 +110,15 @@ def test_quickstart_takes_a_trained_sweep(sweeps, tmp_path):
     _assert_quickstart_artifacts(summary)
 
 
+def test_on_compiled_is_called_once_before_the_first_chunk_lands(tmp_path):
+    out = tmp_path / "s"
+    landed = []
+    loop.run_sweep(config(out), max_chunks=2, show_progress=False,
+                   on_compiled=lambda: landed.append((out / "metrics.csv").exists()))
+    assert landed == [False]
+    assert len(rows(out)) == 4 * 4  # both chunks ran: 4 runs x 2 chunks of 2 updates
+
+
 def test_diverged_run_is_isolated(sweeps):
     """Run 3 goes non-finite in update 1: marked failed and frozen; runs 0-2 are untouched."""
     rows_a, rows_b = rows(sweeps["a"]), rows(sweeps["b"])

@@ -15,6 +15,7 @@ import json
 import pathlib
 import sys
 import time
+from collections.abc import Callable
 from typing import Any
 
 import jax
@@ -177,11 +178,13 @@ def _load_state(farm, path: pathlib.Path, n_runs: int):
 
 
 def run_sweep(cfg: SweepConfig, *, resume: bool = False, env: Any = None, show_progress: bool = True,
-              max_chunks: int | None = None) -> dict[str, Any]:
+              max_chunks: int | None = None, on_compiled: Callable[[], None] | None = None) -> dict[str, Any]:
     """Train (or continue) the sweep; returns the final status dict (also in status.json).
 
     `env` replaces `mjx_env.make(cfg.env, ...)` (tests pass a toy env); `max_chunks` stops after
-    that many chunks of this call, as a kill between chunks would. With several processes
+    that many chunks of this call, as a kill between chunks would. `on_compiled()` is called
+    once, when the programs are compiled and the first chunk is about to train (`quickstart`
+    loads its later steps' modules from there on, beside the training). With several processes
     (`train.distributed`) every process calls it alike; only process 0 reads and writes the
     folder.
     """
@@ -235,6 +238,8 @@ def run_sweep(cfg: SweepConfig, *, resume: bool = False, env: Any = None, show_p
         while done_updates < cfg.n_updates and (max_chunks is None or chunks < max_chunks):
             n = cfg.chunk_sizes(done_updates)[0]
             compile_s += farm.compile()
+            if on_compiled is not None and chunks == 0:
+                on_compiled()
             t0 = time.perf_counter()
             failed_before = progress["failed_at"]
             state, failed, metrics = farm.chunk(state, failed, n)

@@ -252,6 +252,14 @@ def _task_config(overrides: Mapping[str, Any]):
     return task.make_task_config(**dict(overrides))
 
 
+def cpu_device_limit(cfg: SweepConfig) -> int:
+    """How many CPU devices the sweep's runs may shard over without an accelerator
+    (`mjx_env.xla.split_host_cpu`): one per run in kinematic mode, else one. MJX's physics step
+    on several CPU devices can deadlock in jax 0.10's CPU runtime (the first chunk of a 4-run
+    `unscrew_thread` sweep on two devices never returned), so sweeps with physics keep one."""
+    return cfg.n_runs if _task_config(cfg.env_overrides).mode == "kinematic" else 1
+
+
 def task_overrides(cfg: SweepConfig) -> dict[str, Any]:
     """`env_overrides` as `mjx_env.make` keyword arguments (ranges as tuples). With per-run servo
     ranges and no servo randomization in env_overrides, the env randomizes over the runs' union
