@@ -152,6 +152,9 @@ def main(out: str = "results/quickstart", config: str | None = None, sets: list[
     from bottlefarm.train.loop import run_sweep
 
     if sweep is None:
+        from bottlefarm.pipeline import planning
+
+        planning.start_server()  # its own process: on the core that the imports and env build leave idle
         status = step(f"train {cfg.n_runs} runs x {cfg.total_timesteps} steps ({config})",
                       lambda: run_sweep(cfg, on_compiled=prepare_later_steps))
     else:
