@@ -51,7 +51,7 @@ def test_entry_points_set_the_cpu_scheduler_flag_before_jax():
 def test_split_host_cpu_gives_one_device_per_core_unless_the_count_is_chosen():
     code = ("from bottlefarm.mjx_env.xla import prepare_jax, split_host_cpu\nprepare_jax()\n"
             "n = split_host_cpu({limit})\nimport jax\nprint(n, jax.device_count())")
-    cores = len(os.sched_getaffinity(0))
+    cores = min(len(os.sched_getaffinity(0)), 64)
     assert _fresh_python(code.format(limit=64), {}) == f"{cores} {cores}"
     assert _fresh_python(code.format(limit=1), {}) == "1 1"
     assert _fresh_python(code.format(limit=64), {"JAX_NUM_CPU_DEVICES": "3"}) == "None 3"
