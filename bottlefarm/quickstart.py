@@ -8,11 +8,12 @@ sweep trained before (e.g. `configs/paper.yaml` trained on a GPU elsewhere and c
 instead of training one.
 
 On a CPU the kinematic quick sweep trains on one JAX device per core (`mjx_env.xla.split_host_cpu`).
-The later steps' start-up runs beside the training: once the sweep's programs are compiled
-(the compiles keep both cores of a small machine busy; the training itself leaves one mostly
-free), the pipeline's planning server starts in its own process and a daemon thread imports
-torch, SB3 and the steps' modules (about 6 s on a 2-core CPU). The gap runs in a thread beside
-the pipeline: both mostly wait on compiled code (XLA, MuJoCo) that releases the GIL.
+The later steps' start-up runs beside the training: the pipeline's planning server starts in
+its own process before it (on the core that the imports and the env build leave idle), and once
+the sweep's programs are compiled (the compiles keep both cores of a small machine busy; the
+training itself leaves one mostly free) a daemon thread imports torch, SB3 and the steps'
+modules (about 6 s on a 2-core CPU). The gap runs in a thread beside the pipeline: both
+mostly wait on compiled code (XLA, MuJoCo) that releases the GIL.
 """
 
 from __future__ import annotations
@@ -81,15 +82,11 @@ def check_dependencies() -> None:
             + "; install the project with `pip install -e .` (see the README's first command)")
 
 
-def prepare_later_steps() -> threading.Thread:
-    """Start the pipeline's planning server and import `WARM_MODULES` in a daemon thread (see
-    the module doc); returns the thread. A failure here is left for the step that needs the
-    module to report."""
+def import_later_steps() -> threading.Thread:
+    """Import `WARM_MODULES` in a daemon thread (see the module doc); returns the thread. A
+    failure here is left for the step that needs the module to report."""
     def load():
         try:
-            from bottlefarm.pipeline import planning
-
-            planning.start_server()
             for name in WARM_MODULES:
                 importlib.import_module(name)
         except Exception:  # noqa: BLE001 - the step itself raises it again, with its context
@@ -149,18 +146,17 @@ def main(out: str = "results/quickstart", config: str | None = None, sets: list[
         times[name] = time.perf_counter() - s
         return result
 
+    from bottlefarm.pipeline import planning
     from bottlefarm.train.loop import run_sweep
 
+    planning.start_server()  # its own process: on the core that the imports and env build leave idle
     if sweep is None:
-        from bottlefarm.pipeline import planning
-
-        planning.start_server()  # its own process: on the core that the imports and env build leave idle
         status = step(f"train {cfg.n_runs} runs x {cfg.total_timesteps} steps ({config})",
-                      lambda: run_sweep(cfg, on_compiled=prepare_later_steps))
+                      lambda: run_sweep(cfg, on_compiled=import_later_steps))
     else:
         status = trained
         print(f"\n== trained before: {cfg.n_runs} runs x {cfg.total_timesteps} steps ({folder}) ==")
-        prepare_later_steps()
+        import_later_steps()
 
     from bottlefarm.train import plots
 
