@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import os
 import pathlib
@@ -338,5 +339,15 @@ def main(argv: list[str] | None = None) -> int:
         return 2
 
 
+def entry() -> None:
+    """The `bottlefarm` program: `main()`, then exit with its status. Before the interpreter's
+    exit the collector freezes what is alive, so the exit skips the final collection over
+    torch's, JAX's and MuJoCo's objects (about 1.6 s of a 2-core CPU after a quickstart);
+    atexit handlers, file closes and the planning server's shutdown still run."""
+    rc = main()
+    gc.freeze()
+    sys.exit(rc)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()
