@@ -61,6 +61,8 @@ from bottlefarm.train.sweep import RUN_RANGE_KEYS, SweepConfig, run_dr_ranges, t
 
 MESH_AXIS = "runs"
 _INIT_TRACE_LOCK = threading.Lock()
+# One program for every slot's key (op by op, a fold_in per slot costs a dispatch each).
+_slot_keys = jax.jit(jax.vmap(jax.random.fold_in, in_axes=(None, 0)))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -105,14 +107,11 @@ class Farm:
         """Per-slot keys [S, 2], hparams [S] and env_params ([S] pytree, or None when the sweep
         has no per-run env ranges); padding slots copy the last run; on host."""
         index = self.slot_runs()
-        base = jax.random.PRNGKey(self.cfg.seed)
-        keys = jnp.stack([jax.random.fold_in(base, int(i)) for i in index])
-        values = self.cfg.run_hparams()
-        default = PPOHParams.from_config(self.cfg.ppo)
-        hparams = jax.tree_util.tree_map(lambda x: jnp.full((self.n_slots,), x), default)
-        hparams = hparams.replace(**{
-            name: jnp.asarray(np.asarray(v, np.float32)[index]) for name, v in values.items()})
-        return keys, hparams, self.run_env_params(index)
+        keys = _slot_keys(jax.random.PRNGKey(self.cfg.seed), index)  # fold_in(seed key, run)
+        columns = {f.name: np.full(self.n_slots, getattr(self.cfg.ppo, f.name), np.float32)
+                   for f in dataclasses.fields(PPOHParams)}
+        columns.update({name: np.asarray(v, np.float32)[index] for name, v in self.cfg.run_hparams().items()})
+        return keys, PPOHParams(**columns), self.run_env_params(index)
 
     def run_env_params(self, index: np.ndarray) -> Any:
         """`env.dr_params(**run_dr_ranges(cfg)[run])` stacked over the slots' runs `index` [S]
