@@ -137,7 +137,8 @@ def sim_curves(params, env_name: str, overrides: dict, runs: int, seed: int = 0,
     from bottlefarm.train import networks
 
     if batched is None:
-        batched = mjx_env.jit_batched(mjx_env.make(env_name, **overrides), runs)
+        # a few dozen episodes compile for longer than they step: the CPU's lighter options
+        batched = mjx_env.jit_batched(mjx_env.make(env_name, **overrides), runs, short_run=runs <= 64)
     env, reset, step, width = batched
     act = networks.jit_deterministic_action
     params = jax.tree_util.tree_map(jnp.asarray, params)

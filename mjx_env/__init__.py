@@ -25,15 +25,16 @@ def make(name: str, **overrides):
     return UnscrewEnv(name, task.make_task_config(**overrides))
 
 
-def jit_batched(env, width: int) -> tuple:
+def jit_batched(env, width: int, short_run: bool = False) -> tuple:
     """`(env, reset, step, width)`: `env`'s reset and step jitted and vmapped over `width`
     worlds, as the evaluations' `batched` arguments take them (one compile serves every batch
-    of that width); compiled with `xla.HOST_COMPILER_OPTIONS` on a CPU."""
+    of that width); compiled with `xla.HOST_COMPILER_OPTIONS` on a CPU, or with
+    `xla.SHORT_RUN_COMPILER_OPTIONS` if `short_run` (a few episodes in all)."""
     import jax
 
     from bottlefarm.mjx_env.xla import host_compiler_options
 
-    options = host_compiler_options()
+    options = host_compiler_options(short_run)
     return (env, jax.jit(jax.vmap(env.reset), compiler_options=options),
             jax.jit(env.step_batch, compiler_options=options), width)
 

@@ -7,8 +7,9 @@ ones; it only touches the CPU backend) and sets the `MUJOCO_GL` default
 (`assets.gl.default_mujoco_gl`: EGL where libEGL is installed). Every entry point calls it:
 `bottlefarm`, `mjx_env.make`, the tests.
 
-`HOST_COMPILER_OPTIONS` are the XLA options of every program this project compiles for a CPU;
-`split_host_cpu` gives a sweep trained without an accelerator one JAX device per core.
+`HOST_COMPILER_OPTIONS` are the XLA options of the programs this project compiles for a CPU
+(`SHORT_RUN_COMPILER_OPTIONS` of those that step only a few dozen times); `split_host_cpu`
+gives a sweep trained without an accelerator one JAX device per core.
 """
 
 from __future__ import annotations
@@ -28,12 +29,21 @@ These programs compile markedly faster and run about as fast, and a short CPU sw
 evaluation spends more of its time compiling than stepping."""
 
 
-def host_compiler_options() -> dict | None:
-    """`HOST_COMPILER_OPTIONS` where JAX's default backend is the CPU, else None (XLA's
-    defaults for the accelerator)."""
+SHORT_RUN_COMPILER_OPTIONS = {"xla_backend_optimization_level": 0}
+"""XLA options of CPU programs that run only a few dozen steps (the sim side of a gap: a few
+episodes of ~20 control steps): LLVM at -O0. The gap's env reset and step then compile in
+5.8 s instead of 9.0 s for 10 episodes on a 2-core CPU; stepping is slower, which only a
+longer evaluation (a robustness grid) would notice."""
+
+
+def host_compiler_options(short_run: bool = False) -> dict | None:
+    """`HOST_COMPILER_OPTIONS` (`SHORT_RUN_COMPILER_OPTIONS` if `short_run`) where JAX's default
+    backend is the CPU, else None (XLA's defaults for the accelerator)."""
     import jax
 
-    return dict(HOST_COMPILER_OPTIONS) if jax.default_backend() == "cpu" else None
+    if jax.default_backend() != "cpu":
+        return None
+    return dict(SHORT_RUN_COMPILER_OPTIONS if short_run else HOST_COMPILER_OPTIONS)
 
 
 def prepare_jax() -> bool:
