@@ -39,8 +39,8 @@ STEP_MODULES = {"stable_baselines3": "deploy", "torch": "deploy", "pinocchio": "
 
 
 # Imported in the background while the sweep trains. torch.optim loads torch._dynamo with the
-# first optimizer (SB3's PPO builds one), about half of torch's import time; the pipeline's
-# rerun logger (rerun-sdk, about 1 s) and the figures' matplotlib are imported where used.
+# first optimizer (SB3's PPO builds one), about half of torch's import time. The pipeline's
+# rerun logger (rerun-sdk, about 1 s) and matplotlib are otherwise imported by their steps.
 WARM_MODULES = ("torch", "torch._dynamo", "stable_baselines3", "bottlefarm.deploy.export",
                 "bottlefarm.pipeline.run", "bottlefarm.pipeline.rrlog", "bottlefarm.evaluation.gap",
                 "bottlefarm.train.plots", "matplotlib.pyplot")

@@ -32,6 +32,22 @@ def _fresh_python(code: str, env_extra: dict) -> str:
     return out.stdout.strip().splitlines()[-1]
 
 
+def test_program_exits_with_the_commands_status_and_runs_exit_handlers():
+    # `bottlefarm` is `cli.entry`: main(), then gc.freeze() (the exit skips the final collection)
+    # and sys.exit; handlers registered with atexit (rerun, the planning server) must still run.
+    import subprocess
+    import sys
+    from importlib.metadata import entry_points
+
+    assert [e.value for e in entry_points(group="console_scripts", name="bottlefarm")] == ["bottlefarm.cli:entry"]
+    code = ("import atexit, sys\nfrom bottlefarm import cli\natexit.register(lambda: print('handler ran'))\n"
+            "sys.argv = ['bottlefarm', 'compare', '/no/such/sweep']\ncli.entry()")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2, out.stderr
+    assert out.stdout.strip().endswith("handler ran")
+    assert "bottlefarm compare: error" in out.stderr
+
+
 @pytest.mark.slow
 def test_entry_points_set_the_cpu_scheduler_flag_before_jax():
     # Without it jax 0.10's CPU runtime can deadlock (`bottlefarm train --config configs/quick.yaml`).
