@@ -177,6 +177,17 @@ def _bench(args: argparse.Namespace) -> int:
         except ValueError as e:  # a task override the env refuses, named
             raise UserError(str(e)) from e
         return 0
+    if args.what == "quickstart":
+        from bottlefarm.bench import quickstart as bench_quickstart
+
+        sets = [a for kv in (args.set or []) for a in ("--set", kv)]
+        try:
+            bench_quickstart.main(runs=3 if args.runs is None else args.runs, args=sets,
+                                  max_other=args.max_other, tests=args.tests,
+                                  out=args.out or "results/bench/quickstart_cpu.json")
+        except ValueError as e:
+            raise UserError(str(e)) from e
+        return 0
     raise SystemExit(f"unknown benchmark {args.what!r}")
 
 
@@ -241,18 +252,21 @@ def build_parser() -> argparse.ArgumentParser:
     gp.set_defaults(func=_gap)
 
     b = sub.add_parser("bench", help="benchmarks that write JSON under results/bench/")
-    b.add_argument("what", choices=["env", "farm"],
-                   help="env: MJX env steps/s vs bare mjx.step; farm: the 100-run study vs SB3")
+    b.add_argument("what", choices=["env", "farm", "quickstart"],
+                   help="env: MJX env steps/s vs bare mjx.step; farm: the 100-run study vs SB3; "
+                        "quickstart: `bottlefarm quickstart` from empty caches, several runs")
     b.add_argument("--env", default="unscrew_thread", help="env name (default: unscrew_thread)")
     b.add_argument("--batch-sizes", type=int, nargs="+", default=[1024, 4096, 16384, 32768],
                    help="numbers of parallel worlds to time")
     b.add_argument("--steps", type=int, default=20, help="timed control steps per batch size")
     b.add_argument("--out", default=None,
-                   help="output JSON path (default results/bench/env.json or farm.json)")
+                   help="output JSON path (default results/bench/env.json, farm.json or quickstart_cpu.json)")
     b.add_argument("--config", default="configs/paper.yaml", help="farm: sweep config to time")
     b.add_argument("--set", action="append", metavar="KEY=VALUE",
-                   help="farm: sweep config override; env: task config override (e.g. mjx_solver_iterations=4)")
-    b.add_argument("--runs", type=int, default=None, help="farm: runs (default: the config's)")
+                   help="farm and quickstart: sweep config override; env: task config override "
+                        "(e.g. mjx_solver_iterations=4)")
+    b.add_argument("--runs", type=int, default=None,
+                   help="farm: runs (default: the config's); quickstart: cold runs to time (default 3)")
     b.add_argument("--timesteps", type=int, default=None,
                    help="farm: env steps per run (default: the config's)")
     b.add_argument("--results-out", default=None, metavar="DIR",
@@ -262,6 +276,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="farm: env steps each SB3 process trains for its timing")
     b.add_argument("--sb3-procs", type=int, default=None,
                    help="farm: parallel SB3 processes (default: one per CPU core)")
+    b.add_argument("--max-other", type=float, default=0.1,
+                   help="quickstart: a run during which other processes and the hypervisor took more than "
+                        "this many CPU seconds per second is marked busy and left out of the summary "
+                        "(default 0.1)")
+    b.add_argument("--tests", action="store_true",
+                   help="quickstart: also time the default test suite (bash scripts/test.sh) once")
     b.set_defaults(func=_bench)
 
     t = sub.add_parser("train", help="train a sweep of PPO runs (results/<sweep>/)")
