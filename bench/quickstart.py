@@ -76,11 +76,12 @@ def _children_cpu_s() -> float:
 
 
 def _command() -> list[str]:
-    """The installed `bottlefarm` program; failing that, this interpreter running the CLI."""
-    exe = shutil.which("bottlefarm")
-    if exe is not None:
-        return [exe]
-    return [sys.executable, "-c", "import sys; from bottlefarm.cli import entry; entry()"]
+    """This environment's `bottlefarm` program (beside its interpreter); failing that, this
+    interpreter running the CLI as the program does."""
+    exe = pathlib.Path(sys.executable).parent / "bottlefarm"
+    if exe.is_file():
+        return [str(exe)]
+    return [sys.executable, "-c", "from bottlefarm.cli import entry; entry()"]
 
 
 def time_quickstart(args: list[str], work: pathlib.Path, index: int) -> dict[str, Any]:
