@@ -59,6 +59,10 @@ class PlanRequest:
     sbl_range_rad: float = 0.0
     """SBL's maximum motion per tree extension; 0 lets OMPL choose (a fraction of the extent)."""
     simplify_rounds: int = 3
+    simplify_min_gain: float = 0.01
+    """A simplification round that shortens the path by less than this fraction is the last (on
+    the full task's SBL paths the first round takes them from about 14 to 5.8 rad, the second
+    gains 0.2 % and a third nothing, at 0.2 s of shortcut attempts each)."""
     try_direct: bool = True
     """Return the straight segment when it is free (checked at resolution_rad) without running SBL."""
     seed: int = 0
@@ -154,11 +158,12 @@ def _solve_in_worker(req: PlanRequest) -> dict:
     t0 = time.perf_counter()
     ps = og.PathSimplifier(si)
     for _ in range(req.simplify_rounds):
+        length = path.length()
         changed = ps.reduceVertices(path)
         changed |= ps.ropeShortcutPath(path)
         changed |= ps.partialShortcutPath(path)
         changed |= ps.collapseCloseVertices(path)
-        if not changed:
+        if not changed or path.length() > (1.0 - req.simplify_min_gain) * length:
             break
     simplify_time = time.perf_counter() - t0
     vertices = as_array(path)
