@@ -8,8 +8,8 @@ ones; it only touches the CPU backend) and sets the `MUJOCO_GL` default
 `bottlefarm`, `mjx_env.make`, the tests.
 
 `HOST_COMPILER_OPTIONS` are the XLA options of the programs this project compiles for a CPU
-(`SHORT_RUN_COMPILER_OPTIONS` of those that step only a few dozen times); `split_host_cpu`
-gives a sweep trained without an accelerator one JAX device per core.
+(`SHORT_RUN_COMPILER_OPTIONS` of those that run once or step only a few dozen times);
+`split_host_cpu` gives a sweep trained without an accelerator one JAX device per core.
 """
 
 from __future__ import annotations
@@ -23,17 +23,18 @@ from bottlefarm.assets.gl import default_mujoco_gl
 CPU_SCHEDULER_FLAG = "--xla_cpu_enable_concurrency_optimized_scheduler=false"
 
 HOST_COMPILER_OPTIONS = {"xla_backend_optimization_level": 1}
-"""XLA options of the programs compiled for a CPU (the farm's init everywhere, its chunk and the
-evaluations' env steps where no accelerator is seen): LLVM at -O1 instead of XLA's default -O3.
+"""XLA options of the programs compiled for a CPU (the farm's chunk and the evaluations' env
+steps where no accelerator is seen): LLVM at -O1 instead of XLA's default -O3.
 These programs compile markedly faster and run about as fast, and a short CPU sweep or
 evaluation spends more of its time compiling than stepping."""
 
 
 SHORT_RUN_COMPILER_OPTIONS = {"xla_backend_optimization_level": 0}
-"""XLA options of CPU programs that run only a few dozen steps (the sim side of a gap: a few
-episodes of ~20 control steps): LLVM at -O0. The gap's env reset and step then compile in
-5.8 s instead of 9.0 s for 10 episodes on a 2-core CPU; stepping is slower, which only a
-longer evaluation (a robustness grid) would notice."""
+"""XLA options of CPU programs that run once or only a few dozen steps (the farm's init, on the
+host CPU whatever the accelerator; the sim side of a gap: a few episodes of ~20 control steps):
+LLVM at -O0. The gap's env reset and step then compile in 5.8 s instead of 9.0 s for 10 episodes
+on a 2-core CPU; stepping is slower, which only a longer evaluation (a robustness grid) would
+notice."""
 
 
 def host_compiler_options(short_run: bool = False) -> dict | None:

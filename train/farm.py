@@ -53,7 +53,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from bottlefarm.mjx_env.xla import HOST_COMPILER_OPTIONS
+from bottlefarm.mjx_env.xla import HOST_COMPILER_OPTIONS, SHORT_RUN_COMPILER_OPTIONS
 from bottlefarm.train import cache, ppo, rollout
 from bottlefarm.train.cache import ProgramCache
 from bottlefarm.train.config import PPOHParams
@@ -132,10 +132,12 @@ class Farm:
         The init program runs on the host's CPU whatever the accelerator (its inputs are put
         there): it is small and runs once, so its compile stays off the accelerator's compiler,
         which is busy with the chunk (`start_compile`), and the initial values do not depend
-        on the accelerator."""
+        on the accelerator. It runs once, so LLVM compiles it at -O0
+        (`SHORT_RUN_COMPILER_OPTIONS`): 2.3-2.5 s instead of 3.6-3.7 s at -O1 on a 2-core CPU,
+        for a run 0.05 s (8 runs) to 0.8 s (100 runs x 128 envs) longer."""
         inputs = self.host_inputs()
         if "init" not in self.compiled_init:
-            self.compiled_init["init"] = self.traced_init().lower().compile(HOST_COMPILER_OPTIONS)
+            self.compiled_init["init"] = self.traced_init().lower().compile(SHORT_RUN_COMPILER_OPTIONS)
         state = self.compiled_init["init"](*inputs)  # on this process's own CPU: not a global array
         state = jax.tree_util.tree_map(np.asarray, jax.device_get(state))
         return self.shard(state), self.shard(np.zeros((self.n_slots,), bool))
