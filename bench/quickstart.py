@@ -106,7 +106,7 @@ def time_quickstart(args: list[str], work: pathlib.Path, index: int) -> dict[str
         row["output_tail"] = (proc.stdout + proc.stderr)[-2000:]
         return row
     summary = json.loads((out / "summary.json").read_text())
-    row |= {"inside_wall_s": summary["wall_s"], "step_s": summary["step_s"],
+    row |= {"device": summary.get("device"), "inside_wall_s": summary["wall_s"], "step_s": summary["step_s"],
             "pipeline_successes": summary.get("pipeline_successes")}
     shutil.rmtree(run_dir, ignore_errors=True)
     return row

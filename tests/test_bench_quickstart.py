@@ -27,7 +27,7 @@ log = pathlib.Path(os.environ["FAKE_LOG"])
 log.write_text(log.read_text() + json.dumps({"argv": sys.argv[1:], "caches": caches}) + "\n")
 sum(i * i for i in range(300_000))
 out.mkdir(parents=True)
-(out / "summary.json").write_text(json.dumps({"wall_s": 0.1, "step_s": {"train": 0.05},
+(out / "summary.json").write_text(json.dumps({"device": "cpu", "wall_s": 0.1, "step_s": {"train": 0.05},
                                               "pipeline_successes": "2/2"}))
 """
 
@@ -58,6 +58,7 @@ def test_each_run_is_cold_and_its_timings_are_recorded(fake, tmp_path):
     for run in doc["runs"]:
         assert run["returncode"] == 0 and run["wall_s"] > 0 and run["cpu_s"] > 0
         assert run["step_s"] == {"train": 0.05} and run["pipeline_successes"] == "2/2"
+        assert run["device"] == "cpu"
         if sys.platform == "linux":
             assert run["other_cpu_s"] >= 0 and run["steal_s"] >= 0
     walls = [r["wall_s"] for r in doc["runs"] if not r["busy"]] or [r["wall_s"] for r in doc["runs"]]
