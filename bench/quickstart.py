@@ -15,7 +15,9 @@ are any.
 
 With `tests=True` the default suite (`bash scripts/test.sh`, the README's test command) is timed
 once after the quickstarts: its wall-clock, exit status and pytest's last line ("273 passed ...").
-Writes JSON (default `results/bench/quickstart_cpu.json`).
+Writes JSON (default `results/bench/quickstart_cpu.json`). A quickstart that refuses its input
+(exit status 2, e.g. a bad `--set`) stops the benchmark with its one-line error; one that fails
+otherwise stops it with its output.
 """
 
 from __future__ import annotations
@@ -139,6 +141,9 @@ def main(runs: int = 3, args: list[str] | None = None, max_other: float = 0.1, t
             other = (row["other_cpu_s"] or 0.0) + (row["steal_s"] or 0.0)
             row["busy"] = other > max_other * row["wall_s"]
             rows.append(row)
+            if row["returncode"] == 2:  # the quickstart refused an input (its one-line error)
+                lines = [ln for ln in row["output_tail"].splitlines() if ln.strip()]
+                raise ValueError(f"the quickstart refused its input: {lines[-1] if lines else '?'}")
             if row["returncode"] != 0:
                 print(row["output_tail"], file=sys.stderr)
                 raise RuntimeError(f"quickstart run {i} exited with status {row['returncode']}; "

@@ -11,12 +11,13 @@ from bottlefarm import cli
 from bottlefarm.bench import quickstart as bq
 
 # Stands in for `bottlefarm`: records the caches it was given, burns a little CPU and writes the
-# quickstart's summary.json; `FAKE_FAIL` in its environment makes it exit 3.
+# quickstart's summary.json; `FAKE_FAIL=N` in its environment makes it fail with exit status N.
 FAKE = r"""
 import json, os, pathlib, sys
 if os.environ.get("FAKE_FAIL"):
-    print("boom: the stand-in failed", file=sys.stderr)
-    sys.exit(3)
+    print("Traceback: boom", file=sys.stderr)
+    print("bottlefarm quickstart: error: the stand-in failed", file=sys.stderr)
+    sys.exit(int(os.environ["FAKE_FAIL"]))
 out = pathlib.Path(sys.argv[sys.argv.index("--out") + 1])
 assert not out.exists(), "the output folder must be new"
 caches = [os.environ["BOTTLEFARM_JAX_CACHE"], os.environ["BOTTLEFARM_PROGRAM_CACHE"]]
@@ -66,10 +67,19 @@ def test_each_run_is_cold_and_its_timings_are_recorded(fake, tmp_path):
 
 
 def test_a_failed_run_stops_the_benchmark_with_its_status(fake, tmp_path, monkeypatch, capsys):
-    monkeypatch.setenv("FAKE_FAIL", "1")
+    monkeypatch.setenv("FAKE_FAIL", "3")
     with pytest.raises(RuntimeError, match="run 0 exited with status 3"):
         bq.main(runs=2, out=str(tmp_path / "q.json"))
-    assert "boom: the stand-in failed" in capsys.readouterr().err
+    assert "Traceback: boom" in capsys.readouterr().err  # a crash shows its output
+    assert not (tmp_path / "q.json").exists()
+
+
+def test_a_refused_input_of_the_quickstart_is_one_line(fake, tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("FAKE_FAIL", "2")
+    assert cli.main(["bench", "quickstart", "--set", "nope=1", "--out", str(tmp_path / "q.json")]) == 2
+    err = capsys.readouterr().err
+    assert err.strip() == ("bottlefarm bench quickstart: error: the quickstart refused its input: "
+                           "bottlefarm quickstart: error: the stand-in failed")
     assert not (tmp_path / "q.json").exists()
 
 
