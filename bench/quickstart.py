@@ -4,17 +4,16 @@ Each run is a fresh `bottlefarm quickstart` process with empty caches (JAX's com
 and the project's program cache in new temporary folders) and its own output folder, so nothing
 carries from one run to the next but the operating system's file cache. Per run: the wall-clock
 from process start to exit (`wall_s`, what a user waits for), the CPU seconds of the process and
-its children (`cpu_s`), the quickstart's own step times (its summary.json's `step_s`), and what
-else the machine did meanwhile (from /proc/stat, on Linux): the CPU seconds of every other process
-(`other_cpu_s`) and those the hypervisor gave to other guests (`steal_s`), and how fast the CPU
-was just before (`probe_s`: a fixed pure-Python loop; on a shared host it can take twice as long
-at a busy hour, and the quickstart with it, while steal stays near 0). A run where the two
-together exceed `max_other` per second of wall-clock (default 0.1: a tenth of one core) is marked
-`busy`; the summary (`median_wall_s`, `min_wall_s`, `max_wall_s`) is over the quiet runs when there
-are any.
+its children (`cpu_s`), the quickstart's own step times (its summary.json's `step_s`), the
+seconds a fixed pure-Python loop took just before (`probe_s`, to compare runs of different
+hours), and what else the machine did meanwhile (from /proc/stat, on Linux): the CPU seconds of
+every other process (`other_cpu_s`) and those the hypervisor gave to other guests (`steal_s`).
+A run where those two together exceed `max_other` per second of wall-clock (default 0.1: a tenth
+of one core) is marked `busy`; the summary (`median_wall_s`, `min_wall_s`, `max_wall_s`) is over
+the quiet runs when there are any.
 
 With `tests=True` the default suite (`bash scripts/test.sh`, the README's test command) is timed
-once after the quickstarts: its wall-clock, exit status and pytest's last line ("273 passed ...").
+once after the quickstarts: its wall-clock, exit status and pytest's last line ("277 passed ...").
 Writes JSON (default `results/bench/quickstart_cpu.json`). A quickstart that refuses its input
 (exit status 2, e.g. a bad `--set`) stops the benchmark with its one-line error; one that fails
 otherwise stops it with its output.
@@ -152,7 +151,7 @@ def main(runs: int = 3, args: list[str] | None = None, max_other: float = 0.1, t
                   f"others {other:.1f} CPU s{' (busy)' if row['busy'] else ''}", flush=True)
     quiet = [r["wall_s"] for r in rows if not r["busy"]] or [r["wall_s"] for r in rows]
     result: dict[str, Any] = {
-        "benchmark": "quickstart", "command": "bottlefarm quickstart " + " ".join(args),
+        "benchmark": "quickstart", "command": " ".join(["bottlefarm", "quickstart", *args]),
         "date": datetime.date.today().isoformat(), "host": platform.node(), "cpu": cpu_model(),
         "cpu_count": os.cpu_count(), "python": platform.python_version(), "max_other": max_other,
         "runs": rows, "quiet_runs": sum(not r["busy"] for r in rows),
