@@ -131,10 +131,10 @@ class Farm:
 
         The init program runs on the host's CPU whatever the accelerator (its inputs are put
         there): it is small and runs once, so its compile stays off the accelerator's compiler,
-        which is busy with the chunk (`start_compile`), and the initial values do not depend
-        on the accelerator. It runs once, so LLVM compiles it at -O0
-        (`SHORT_RUN_COMPILER_OPTIONS`): 2.3-2.5 s instead of 3.6-3.7 s at -O1 on a 2-core CPU,
-        for a run 0.05 s (8 runs) to 0.8 s (100 runs x 128 envs) longer."""
+        which is busy with the chunk (`start_compile`), the initial values do not depend on the
+        accelerator, and LLVM compiles it at -O0 (`SHORT_RUN_COMPILER_OPTIONS`): 2.3-2.5 s
+        instead of 3.6-3.7 s at -O1 on a 2-core CPU, for a run 0.05 s (8 runs) to 0.8 s
+        (100 runs x 128 envs) longer."""
         inputs = self.host_inputs()
         if "init" not in self.compiled_init:
             self.compiled_init["init"] = self.traced_init().lower().compile(SHORT_RUN_COMPILER_OPTIONS)
