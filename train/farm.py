@@ -133,7 +133,7 @@ class Farm:
         there): it is small and runs once, so its compile stays off the accelerator's compiler,
         which is busy with the chunk (`start_compile`), the initial values do not depend on the
         accelerator, and LLVM compiles it at -O0 (`SHORT_RUN_COMPILER_OPTIONS`): 2.3-2.5 s
-        instead of 3.6-3.7 s at -O1 on a 2-core CPU, for a run 0.05 s (8 runs) to 0.8 s
+        instead of 3.6-3.7 s at -O1 on a 2-core CPU, for a run 0.07 s (8 runs) to 0.8 s
         (100 runs x 128 envs) longer."""
         inputs = self.host_inputs()
         if "init" not in self.compiled_init:
