@@ -378,8 +378,16 @@ def plan_request(req: PlanRequest) -> PlanResult:
 
     if req.side not in C.SIDES:
         raise PlanningError(f"side must be one of {C.SIDES}, got {req.side!r}")
-    if not req.timeout_s > 0:
-        raise PlanningError(f"timeout_s must be > 0, got {req.timeout_s}")
+    for name, ok, rule in (
+        ("timeout_s", req.timeout_s > 0, "> 0"),
+        ("resolution_rad", req.resolution_rad > 0, "> 0"),
+        ("clearance_m", req.clearance_m >= 0, ">= 0"),
+        ("sbl_range_rad", req.sbl_range_rad >= 0, ">= 0 (0 lets OMPL choose)"),
+        ("simplify_rounds", isinstance(req.simplify_rounds, int) and req.simplify_rounds >= 0, "an integer >= 0"),
+        ("simplify_min_gain", 0 <= req.simplify_min_gain < 1, "in [0, 1)"),
+    ):
+        if not ok:  # NaN fails every comparison, so it lands here too
+            raise PlanningError(f"{name} must be {rule}, got {getattr(req, name)!r}")
     checker = _checker_for(req, scenes.load(req.scene))
     q_start = _as_arm_q("q_start", req.q_start, checker.q_low, checker.q_high)
     q_goal = _as_arm_q("q_goal", req.q_goal, checker.q_low, checker.q_high)

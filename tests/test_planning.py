@@ -166,6 +166,16 @@ def test_start_in_collision_is_refused_before_spawning(scene, left):
         planning.plan("left", left["home"], left["home"] + [0, 0, 0, 0, 0, 5.0, 0], qpos, timeout_s=1.0)
 
 
+@pytest.mark.parametrize("field, value", [
+    ("timeout_s", 0.0), ("resolution_rad", float("nan")), ("clearance_m", -0.01), ("sbl_range_rad", -1.0),
+    ("simplify_rounds", 1.5), ("simplify_min_gain", 1.0),
+])
+def test_bad_request_parameters_are_named(left, field, value):
+    req = planning.PlanRequest("left", left["home"], left["pre_grasp"], left["qpos"], timeout_s=1.0)
+    with pytest.raises(planning.PlanningError, match=f"^{field} must be .*, got {value!r}$"):
+        planning.plan_request(dataclasses.replace(req, **{field: value}))
+
+
 def _group_alive(pgid: int) -> bool:
     """Whether a process of group `pgid` still runs (zombies, dead but not yet reaped, do not count)."""
     for stat in pathlib.Path("/proc").glob("[0-9]*/stat"):
