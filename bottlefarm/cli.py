@@ -202,11 +202,48 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="bottlefarm",
         description="Train and deploy a TIAGo++ bottle-opening skill (MJX + PPO farm + SB3 pipeline).",
-        epilog="A bad input ends in one line `bottlefarm <command>: error: ...` and exit status 2; "
+        epilog="The chain: train -> plot, compare -> deploy -> pipeline, gap; quickstart runs all of it. "
+               "A bad input ends in one line `bottlefarm <command>: error: ...` and exit status 2; "
                "`bottlefarm --debug <command> ...` (or BOTTLEFARM_DEBUG=1) shows its traceback.",
     )
     p.add_argument("--debug", action="store_true", help="show the traceback of a refused input")
     sub = p.add_subparsers(dest="command", required=True)
+
+    q = sub.add_parser("quickstart", help="the whole chain: train, Fig. 10, compare, deploy, pipeline, Fig. 11")
+    q.add_argument("--out", default="results/quickstart", help="folder for every artifact")
+    q.add_argument("--config", default=None, help="sweep (default configs/quick.yaml on CPU, paper.yaml on GPU)")
+    q.add_argument("--set", action="append", metavar="KEY=VALUE", help="sweep config override")
+    q.add_argument("--pipeline-runs", type=int, default=None, help="full-task runs (default 2 CPU, 10 GPU)")
+    q.add_argument("--gap-runs", type=int, default=None, help="gap runs per side (default 3 CPU, 10 GPU)")
+    q.add_argument("--force", action="store_true", help="replace an earlier quickstart folder")
+    q.add_argument("--sweep", default=None, metavar="DIR",
+                   help="start from this trained sweep (e.g. a GPU study copied here) instead of training")
+    q.set_defaults(func=_quickstart)
+
+    t = sub.add_parser("train", help="train a sweep of PPO runs (results/<sweep>/)")
+    t.add_argument("--config", default=None, help="sweep YAML (e.g. configs/quick.yaml)")
+    t.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override a config key, dotted for nested (ppo.n_envs=8); repeatable")
+    t.add_argument("--resume", action="store_true", help="continue from the last saved chunk")
+    t.add_argument("--out", default=None, help="output folder (default results/<sweep name>)")
+    t.add_argument("--trainer", choices=["farm", "brax"], default="farm",
+                   help="farm: our vmapped SB3-PPO; brax: brax.training's ppo.train, one run")
+    t.add_argument("--no-progress", action="store_true", help="no progress bar")
+    t.set_defaults(func=_train)
+
+    pl = sub.add_parser("plot", help="figures from results/<sweep> folders")
+    pl.add_argument("figure", choices=["fig10"],
+                    help="fig10: episode length and reward over env steps, mean +- std of runs")
+    pl.add_argument("sweeps", nargs="+", help="results/<sweep> folders, overlaid")
+    pl.add_argument("--out", default="fig10.png", help="PNG path (a CSV of the curves beside it)")
+    pl.set_defaults(func=_plot)
+
+    c = sub.add_parser("compare", help="per-run table, best run and across-sweep stats")
+    c.add_argument("sweeps", nargs="+", help="results/<sweep> folders")
+    c.add_argument("--out", default="compare.png", help="PNG path (a CSV of the table beside it)")
+    c.add_argument("--converge-tol", type=float, default=0.05,
+                   help="converged: ep_rew_mean within this fraction of the final plateau")
+    c.set_defaults(func=_compare)
 
     d = sub.add_parser("deploy", help="farm run -> stable-baselines3 PPO zip (or ONNX), verified")
     d.add_argument("sweep", nargs="?", help="results/<sweep> folder")
@@ -232,17 +269,6 @@ def build_parser() -> argparse.ArgumentParser:
     pp.add_argument("--no-rrd", action="store_true", help="skip the rerun recordings")
     pp.add_argument("--spawn", action="store_true", help="also open a rerun viewer")
     pp.set_defaults(func=_pipeline)
-
-    q = sub.add_parser("quickstart", help="the whole chain: train, Fig. 10, compare, deploy, pipeline, Fig. 11")
-    q.add_argument("--out", default="results/quickstart", help="folder for every artifact")
-    q.add_argument("--config", default=None, help="sweep (default configs/quick.yaml on CPU, paper.yaml on GPU)")
-    q.add_argument("--set", action="append", metavar="KEY=VALUE", help="sweep config override")
-    q.add_argument("--pipeline-runs", type=int, default=None, help="full-task runs (default 2 CPU, 10 GPU)")
-    q.add_argument("--gap-runs", type=int, default=None, help="gap runs per side (default 3 CPU, 10 GPU)")
-    q.add_argument("--force", action="store_true", help="replace an earlier quickstart folder")
-    q.add_argument("--sweep", default=None, metavar="DIR",
-                   help="start from this trained sweep (e.g. a GPU study copied here) instead of training")
-    q.set_defaults(func=_quickstart)
 
     gp = sub.add_parser("gap", add_help=False,
                         help="sim-to-real gap (Fig. 11); with --grid the pitch x friction robustness map, with "
@@ -283,31 +309,6 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--tests", action="store_true",
                    help="quickstart: also time the default test suite (bash scripts/test.sh) once")
     b.set_defaults(func=_bench)
-
-    t = sub.add_parser("train", help="train a sweep of PPO runs (results/<sweep>/)")
-    t.add_argument("--config", default=None, help="sweep YAML (e.g. configs/quick.yaml)")
-    t.add_argument("--set", action="append", metavar="KEY=VALUE",
-                   help="override a config key, dotted for nested (ppo.n_envs=8); repeatable")
-    t.add_argument("--resume", action="store_true", help="continue from the last saved chunk")
-    t.add_argument("--out", default=None, help="output folder (default results/<sweep name>)")
-    t.add_argument("--trainer", choices=["farm", "brax"], default="farm",
-                   help="farm: our vmapped SB3-PPO; brax: brax.training's ppo.train, one run")
-    t.add_argument("--no-progress", action="store_true", help="no progress bar")
-    t.set_defaults(func=_train)
-
-    pl = sub.add_parser("plot", help="figures from results/<sweep> folders")
-    pl.add_argument("figure", choices=["fig10"],
-                    help="fig10: episode length and reward over env steps, mean +- std of runs")
-    pl.add_argument("sweeps", nargs="+", help="results/<sweep> folders, overlaid")
-    pl.add_argument("--out", default="fig10.png", help="PNG path (a CSV of the curves beside it)")
-    pl.set_defaults(func=_plot)
-
-    c = sub.add_parser("compare", help="per-run table, best run and across-sweep stats")
-    c.add_argument("sweeps", nargs="+", help="results/<sweep> folders")
-    c.add_argument("--out", default="compare.png", help="PNG path (a CSV of the table beside it)")
-    c.add_argument("--converge-tol", type=float, default=0.05,
-                   help="converged: ep_rew_mean within this fraction of the final plateau")
-    c.set_defaults(func=_compare)
     return p
 
 
