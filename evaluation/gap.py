@@ -238,6 +238,8 @@ def run_gap(policy: str | pathlib.Path | policies.LoadedPolicy, runs: int = DEFA
     """
     if runs < 1:
         raise ValueError(f"gap runs={runs}: need at least 1")
+    if real_time_limit_s is not None and not real_time_limit_s > 0:
+        raise ValueError(f"gap real_time_limit_s={real_time_limit_s}: need a time > 0 s")
     policies.prepare_jax()
     realism = RealismConfig() if realism is None else realism
     pol = policy if isinstance(policy, policies.LoadedPolicy) else policies.load_policy(policy)
@@ -305,13 +307,14 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     p.add_argument("--policy", required=True, help="SB3 policy.zip, farm checkpoint folder or sweep folder")
     p.add_argument("--runs", type=int, default=DEFAULT_RUNS, help=f"runs on each side (default {DEFAULT_RUNS})")
     p.add_argument("--out", default="results/gap", help="output folder (fig11.png, gap.json)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="seed of the first run (run i uses seed + i)")
     p.add_argument("--realism", action="append", metavar="KEY=VALUE",
                    help="override a RealismConfig field, e.g. latency_steps=3 or friction_range_nm=[0.6,0.8]")
     p.add_argument("--no-realism", action="store_true", help="start from RealismConfig.off() instead of the defaults")
     p.add_argument("--sim-env", default=None, help="MJX env instead of the policy's training env")
     p.add_argument("--sim-set", action="append", metavar="KEY=VALUE", help="TaskConfig override of the sim env")
-    p.add_argument("--real-time-limit-s", type=float, default=None)
+    p.add_argument("--real-time-limit-s", type=float, default=None,
+                   help="time limit of a real-side unscrew, s (default: the sim episode's length)")
     return p
 
 
@@ -320,6 +323,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.runs < 1:
         raise UserError(f"--runs {args.runs}: need at least 1 run on each side")
+    if args.real_time_limit_s is not None and not args.real_time_limit_s > 0:
+        raise UserError(f"--real-time-limit-s {args.real_time_limit_s}: need a time > 0 s")
     base = RealismConfig.off() if args.no_realism else RealismConfig()
     realism = RealismConfig.from_dict(_parse_sets(args.realism, "realism"), base)
     sim_overrides = _parse_sets(args.sim_set, "sim-set") if args.sim_set else None

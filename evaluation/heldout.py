@@ -390,8 +390,10 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
                        help=f"{AXIS_LABELS[key]} values (default {' '.join(f'{v:g}' for v in values)})")
     p.add_argument("--jobs", type=int, default=None, help="worker processes (default: the CPU count)")
     p.add_argument("--resume", action="store_true", help="finish an interrupted evaluation in --out")
-    p.add_argument("--out", default="results/heldout")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default="results/heldout",
+                   help="output folder (heldout.json, heldout.md, a heatmap PNG per map)")
+    p.add_argument("--seed", type=int, default=0,
+                   help="first episode seed (realism draws); every policy gets the same seeds (paired episodes)")
     return p
 
 

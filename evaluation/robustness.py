@@ -301,8 +301,9 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     p.add_argument("--batch-size", type=int, default=None, help="worlds per jitted step (default: all)")
     p.add_argument("--side", choices=SIDES, default="sim",
                    help="sim: MJX unscrew_thread (batched); real: the CPU full-task unscrew stage (grasps can slip)")
-    p.add_argument("--out", default="results/gap")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default="results/gap",
+                   help="output folder (robustness.png and .json; robustness_real.* with --side real)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the episodes' draws")
     return p
 
 

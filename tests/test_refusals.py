@@ -230,6 +230,8 @@ CASES = [
     Case("gap-obs-10", lambda f, t: ["gap", "--policy", str(sb3_zip(f / "p10.zip", 10)), "--out", str(f / "gap")],
          ("10 observations", "needs 24 observations"), "gap"),
     Case("gap-runs", lambda f, t: ["gap", "--policy", str(f / "none.zip"), "--runs", "0"], ("--runs 0",), "gap"),
+    Case("gap-time-limit", lambda f, t: ["gap", "--policy", str(f / "none.zip"), "--real-time-limit-s", "0"],
+         ("--real-time-limit-s 0.0", "> 0 s"), "gap"),
     Case("gap-flat-pitch", lambda f, t: ["gap", "--policy", str(f / "none.zip"), "--out", str(f / "gap"),
                                          "--realism", "pitch_ranges_mm_per_turn=[1.8, 2.0]"],
          (r"pitch_ranges_mm_per_turn=\[1.8, 2.0\]", r"\[\[1.8, 2.0\], \[3.5, 4.0\]\]"), "gap"),
