@@ -211,7 +211,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     q = sub.add_parser("quickstart", help="the whole chain: train, Fig. 10, compare, deploy, pipeline, Fig. 11")
     q.add_argument("--out", default="results/quickstart", help="folder for every artifact")
-    q.add_argument("--config", default=None, help="sweep (default configs/quick.yaml on CPU, paper.yaml on GPU)")
+    q.add_argument("--config", default=None,
+                   help="sweep YAML or shipped config name (default quick on CPU, paper on GPU)")
     q.add_argument("--set", action="append", metavar="KEY=VALUE", help="sweep config override")
     q.add_argument("--pipeline-runs", type=int, default=None, help="full-task runs (default 2 CPU, 10 GPU)")
     q.add_argument("--gap-runs", type=int, default=None, help="gap runs per side (default 3 CPU, 10 GPU)")
@@ -221,7 +222,8 @@ def build_parser() -> argparse.ArgumentParser:
     q.set_defaults(func=_quickstart)
 
     t = sub.add_parser("train", help="train a sweep of PPO runs (results/<sweep>/)")
-    t.add_argument("--config", default=None, help="sweep YAML (e.g. configs/quick.yaml)")
+    t.add_argument("--config", default=None,
+                   help="sweep YAML, or a shipped config by name from any folder (quick, paper, ...)")
     t.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="override a config key, dotted for nested (ppo.n_envs=8); repeatable")
     t.add_argument("--resume", action="store_true", help="continue from the last saved chunk")
@@ -287,7 +289,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--steps", type=int, default=20, help="timed control steps per batch size")
     b.add_argument("--out", default=None,
                    help="output JSON path (default results/bench/env.json, farm.json or quickstart_cpu.json)")
-    b.add_argument("--config", default="configs/paper.yaml", help="farm: sweep config to time")
+    b.add_argument("--config", default="configs/paper.yaml",
+                   help="farm: sweep config to time (a YAML or a shipped name)")
     b.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="farm and quickstart: sweep config override; env: task config override "
                         "(e.g. mjx_solver_iterations=4)")

@@ -27,6 +27,21 @@ def test_shipped_configs_load_and_round_trip(name, tmp_path):
         assert cfg.ppo.samples_per_update == 2048 and cfg.n_updates == 49 and cfg.n_chunks == 7
 
 
+def test_shipped_configs_resolve_from_any_folder(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    quick = sweep.load_sweep(ROOT / "configs/quick.yaml")
+    for given in ("configs/quick.yaml", "quick.yaml", "quick"):
+        assert sweep.resolve_config(given) == ROOT / "configs/quick.yaml"
+        assert sweep.load_sweep(given) == quick
+    (tmp_path / "quick.yaml").write_text("name: mine\nn_runs: 3\n")  # a file of the name wins
+    assert sweep.load_sweep("quick.yaml").name == "mine"
+    assert sweep.load_sweep("quick").name == "quick"
+    assert set(sweep.shipped_configs()) >= {"quick", "paper", "paper_nominal", "paper_full_dr"}
+    for bad in ("quik", "other/quick.yaml", tmp_path / "none.yaml"):
+        with pytest.raises(SweepConfigError, match=r"does not exist; name a YAML file or a shipped config \(paper,"):
+            sweep.resolve_config(bad)
+
+
 def test_paper_dr_ranges():
     cfg = sweep.load_sweep(ROOT / "configs/paper.yaml")
     pitch = sweep.dr_ranges(cfg)["pitch_range_m_per_rad"]

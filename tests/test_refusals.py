@@ -182,7 +182,7 @@ CASES = [
     Case("yaml-tab", lambda f, t: ["train", "--config", _write(f, "tab.yaml", "name: x\nppo:\n\tn_envs: 4\n")],
          (r"tab\.yaml: not valid YAML at line 3, column 1", "never tabs"), "train"),
     Case("config-missing", lambda f, t: ["train", "--config", str(f / "none.yaml")],
-         (r"none\.yaml does not exist", "configs/quick.yaml"), "train"),
+         (r"none\.yaml does not exist", r"shipped config \(.*paper_full_dr.*quick"), "train"),
     Case("config-folder", lambda f, t: ["train", "--config", str(f)], ("is a folder, not a YAML file",), "train"),
     Case("resume-no-saved-config", lambda f, t: ["train", "--resume", "--out", str(f / "nothing")],
          (r"nothing/config\.yaml does not exist", "--out <the sweep's folder>"), "train"),

@@ -361,15 +361,37 @@ def _parse_yaml(text: str, source: str) -> Any:
         raise SweepConfigError(f"{source}: {describe_yaml_error(e, text)}; fix it and run again") from None
 
 
+SHIPPED_CONFIGS = pathlib.Path(__file__).resolve().parents[1] / "configs"
+"""The shipped sweep configs: the `configs/` folder of the checkout the package is installed from."""
+
+
+def shipped_configs() -> list[str]:
+    """Names of the shipped sweep configs (`quick`, `paper`, ...)."""
+    return sorted(p.stem for p in SHIPPED_CONFIGS.glob("*.yaml"))
+
+
+def resolve_config(path: str | pathlib.Path) -> pathlib.Path:
+    """`path` if it is a file; else, for `configs/NAME.yaml`, `NAME.yaml` or `NAME` given relative
+    to a folder without it, the shipped config NAME (so `--config configs/quick.yaml` and `--config
+    quick` work from any working directory). Raises a `SweepConfigError` naming the shipped ones."""
+    path = pathlib.Path(path)
+    if path.is_file():
+        return path
+    parts = path.parts
+    if not path.is_absolute() and (len(parts) == 1 or (len(parts) == 2 and parts[0] == "configs")):
+        shipped = SHIPPED_CONFIGS / (path.name if path.suffix in (".yaml", ".yml") else f"{path.name}.yaml")
+        if shipped.is_file():
+            return shipped
+    what = "is a folder, not a YAML file" if path.is_dir() else "does not exist"
+    names = ", ".join(shipped_configs()) or f"none found in {SHIPPED_CONFIGS}"
+    raise SweepConfigError(f"sweep config {path} {what}; name a YAML file or a shipped config ({names})")
+
+
 def load_sweep(path: str | pathlib.Path | None = None, sets: Sequence[str] = ()) -> SweepConfig:
-    """A YAML file's overrides of the defaults, then `--set key=value` overrides."""
+    """A YAML file's overrides of the defaults (`resolve_config(path)`), then `--set key=value` overrides."""
     values: dict[str, Any] = {}
     if path is not None:
-        path = pathlib.Path(path)
-        if not path.is_file():
-            what = "is a folder, not a YAML file" if path.is_dir() else "does not exist"
-            raise SweepConfigError(f"sweep config {path} {what}; name a YAML file such as "
-                                   f"configs/quick.yaml (configs/ holds the shipped ones)")
+        path = resolve_config(path)
         try:
             text = path.read_text()
         except (OSError, UnicodeDecodeError) as e:
