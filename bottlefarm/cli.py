@@ -157,6 +157,16 @@ def _quickstart(args: argparse.Namespace) -> int:
 
 
 def _bench(args: argparse.Namespace) -> int:
+    checks = {  # option: (value, least allowed, what it counts), for the benchmark named
+        "env": {"--steps": (args.steps, 1, "timed control steps"),
+                "--batch-sizes": (min(args.batch_sizes), 1, "worlds in every batch")},
+        "farm": {"--sb3-steps": (args.sb3_steps, 2, "env steps per SB3 process (its minibatch needs 2)"),
+                 "--sb3-procs": (args.sb3_procs, 1, "SB3 processes")},
+        "quickstart": {"--max-other": (args.max_other, 0, "CPU seconds per second")},
+    }[args.what]
+    for option, (value, least, what) in checks.items():
+        if value is not None and value < least:
+            raise UserError(f"{option} {value}: need at least {least} {what}")
     if args.what == "farm":
         from bottlefarm.bench import farm as bench_farm
 

@@ -240,6 +240,11 @@ CASES = [
          (r"friction_range_nm=0.7", r"\[low, high\] pair"), "gap"),
     Case("gap-bad-yaml", lambda f, t: ["gap", "--policy", str(f / "none.zip"), "--realism", "latency_steps=[1"],
          (r"--realism latency_steps=\[1: not valid YAML at line 1",), "gap"),
+    *[Case(f"bench-{what}{opt}",
+           lambda f, t, what=what, opt=opt, v=v: ["bench", what, opt, v, "--out", str(f / "b.json")],
+           (f"{opt} {v}: need at least",), f"bench {what}") for what, opt, v in (
+        ("env", "--steps", "0"), ("env", "--batch-sizes", "0"), ("farm", "--sb3-steps", "1"),
+        ("farm", "--sb3-procs", "0"), ("quickstart", "--max-other", "-0.5"))],
     Case("plot-missing", lambda f, t: ["plot", "fig10", str(f / "none")], ("metrics.csv not found",), "plot"),
     Case("compare-missing", lambda f, t: ["compare", str(f / "none")], ("not found",), "compare"),
 ]
