@@ -9,7 +9,7 @@ import os
 import pathlib
 import sys
 
-from bottlefarm.common.errors import UserError, debug_enabled, format_error
+from bottlefarm.common.errors import UserError, check_at_least, debug_enabled, format_error
 
 
 def _sweep_config(args: argparse.Namespace):
@@ -79,6 +79,8 @@ def _plot(args: argparse.Namespace) -> int:
 def _compare(args: argparse.Namespace) -> int:
     from bottlefarm.train import plots
 
+    if not 0 < args.converge_tol < 1:
+        raise UserError(f"--converge-tol {args.converge_tol}: need a fraction of the plateau in (0, 1), e.g. 0.05")
     try:
         text, paths = plots.compare(args.sweeps, out=args.out, converge_tol=args.converge_tol)
     except (FileNotFoundError, ValueError) as e:  # plots names the folder or file
@@ -148,6 +150,8 @@ def _gap(args: argparse.Namespace) -> int:
 def _quickstart(args: argparse.Namespace) -> int:
     from bottlefarm import quickstart
 
+    check_at_least({"--pipeline-runs": (args.pipeline_runs, 1, "full-task runs"),
+                    "--gap-runs": (args.gap_runs, 1, "gap runs per side")})
     try:
         quickstart.main(out=args.out, config=args.config, sets=args.set or [], pipeline_runs=args.pipeline_runs,
                         gap_runs=args.gap_runs, force=args.force, sweep=args.sweep)
@@ -164,9 +168,7 @@ def _bench(args: argparse.Namespace) -> int:
                  "--sb3-procs": (args.sb3_procs, 1, "SB3 processes")},
         "quickstart": {"--max-other": (args.max_other, 0, "CPU seconds per second")},
     }[args.what]
-    for option, (value, least, what) in checks.items():
-        if value is not None and value < least:
-            raise UserError(f"{option} {value}: need at least {least} {what}")
+    check_at_least(checks)
     if args.what == "farm":
         from bottlefarm.bench import farm as bench_farm
 

@@ -32,6 +32,14 @@ def format_error(command: str, exc: BaseException) -> str:
     return f"{prog}: error: {message}"
 
 
+def check_at_least(checks: dict[str, tuple[float | None, float, str]]) -> None:
+    """`{option: (value, least, what it counts)}`: a `UserError` for the first value below its least,
+    e.g. `--jobs 0: must be at least 1 (worker processes)`; a None value (the default) passes."""
+    for option, (value, least, what) in checks.items():
+        if value is not None and value < least:
+            raise UserError(f"{option} {value}: must be at least {least} ({what})")
+
+
 def describe_yaml_error(exc: Exception, text: str) -> str:
     """'not valid YAML at line L, column C: <problem>' of a PyYAML error raised on `text` (PyYAML's
     own message names the stream `<unicode string>`, not the file, over several lines)."""

@@ -34,13 +34,14 @@ import math
 import multiprocessing
 import os
 import pathlib
+import sys
 import time
 from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
 
-from bottlefarm.common.errors import UserError
+from bottlefarm.common.errors import UserError, check_at_least
 from bottlefarm.evaluation.realism import MM_PER_TURN_TO_M_PER_RAD
 
 TOL_RAD = 0.05
@@ -405,6 +406,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         pols = parse_policies(args.policy)
     except ValueError as e:
         raise HeldoutError(str(e)) from None
+    check_at_least({"--jobs": (args.jobs, 1, "worker processes")})
     axes = {key: tuple(getattr(args, key)) for key in DEFAULT_AXES}
     res = run_heldout(pols, args.out, episodes=args.episodes, axes=axes, seed=args.seed, jobs=args.jobs,
                       resume=args.resume)
@@ -414,4 +416,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    from bottlefarm import cli
+
+    raise SystemExit(cli.main(["gap", "--heldout", *sys.argv[1:]]))

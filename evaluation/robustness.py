@@ -37,6 +37,7 @@ from typing import Any
 
 import numpy as np
 
+from bottlefarm.common.errors import UserError, check_at_least
 from bottlefarm.evaluation import policies
 from bottlefarm.evaluation.realism import MM_PER_TURN_TO_M_PER_RAD
 
@@ -320,21 +321,26 @@ def parse_policies(items: Sequence[str]) -> dict[str, str]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """`bottlefarm gap --grid ...`; a bad option raises a `UserError` (`bottlefarm.cli` reports it, exit 2)."""
     args = build_parser().parse_args(argv)
     try:
         pols = parse_policies(args.policy)
     except ValueError as e:
-        print(f"bottlefarm gap --grid: {e}", file=sys.stderr)
-        return 2
+        raise UserError(str(e)) from None
+    check_at_least({"--pitches": (args.pitches, 1, "grid rows"), "--frictions": (args.frictions, 1, "grid columns"),
+                    "--episodes": (args.episodes, 1, "episodes per cell"),
+                    "--batch-size": (args.batch_size, 1, "worlds per jitted step")})
+    for option, (lo, hi) in (("--pitch-range", args.pitch_range), ("--friction-range", args.friction_range)):
+        if not 0 < lo <= hi:
+            raise UserError(f"{option} {lo:g} {hi:g}: need 0 < LOW <= HIGH")
     P, F = grid_axes(tuple(args.pitch_range), tuple(args.friction_range), args.pitches, args.frictions)
-    from bottlefarm.deploy.convert import CheckpointError
-
-    try:
+    try:  # a CheckpointError is a UserError already; a ValueError names the policy or option
         res = run_grid(pols, P, F, args.out, episodes=args.episodes, seed=args.seed, batch_size=args.batch_size,
                        side=args.side)
-    except (CheckpointError, ValueError) as e:
-        print(f"bottlefarm gap --grid: {e}", file=sys.stderr)
-        return 2
+    except ValueError as e:
+        if isinstance(e, UserError):
+            raise
+        raise UserError(str(e)) from e
     rates = {k: {"overall_success_rate": v["overall_success_rate"]} for k, v in res["policies"].items()}
     print(json.dumps(rates, indent=2))
     print(f"wrote {pathlib.Path(args.out) / res['png']}, {pathlib.Path(args.out) / res['json']}")
@@ -342,4 +348,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    from bottlefarm import cli
+
+    raise SystemExit(cli.main(["gap", "--grid", *sys.argv[1:]]))

@@ -242,9 +242,21 @@ CASES = [
          (r"--realism latency_steps=\[1: not valid YAML at line 1",), "gap"),
     *[Case(f"bench-{what}{opt}",
            lambda f, t, what=what, opt=opt, v=v: ["bench", what, opt, v, "--out", str(f / "b.json")],
-           (f"{opt} {v}: need at least",), f"bench {what}") for what, opt, v in (
+           (f"{opt} {v}: must be at least",), f"bench {what}") for what, opt, v in (
         ("env", "--steps", "0"), ("env", "--batch-sizes", "0"), ("farm", "--sb3-steps", "1"),
         ("farm", "--sb3-procs", "0"), ("quickstart", "--max-other", "-0.5"))],
+    *[Case(f"{argv[0]}{[a for a in argv if a.startswith('--')][-1]}", lambda f, t, argv=argv: argv, (words,),
+           argv[0]) for argv, words in (  # relative paths: the test runs in its own folder
+        (["quickstart", "--pipeline-runs", "0"], r"--pipeline-runs 0: must be at least 1 \(full-task runs\)"),
+        (["quickstart", "--gap-runs", "-1"], "--gap-runs -1: must be at least 1"),
+        (["compare", "none", "--converge-tol", "1.5"], r"--converge-tol 1.5: need a fraction .* in \(0, 1\)"),
+        (["gap", "--heldout", "--policy", "a=none.zip", "--jobs", "0"], "--jobs 0: must be at least 1"),
+        (["gap", "--grid", "--policy", "none.zip", "--pitches", "0"], "--pitches 0: must be at least 1"),
+        (["gap", "--grid", "--policy", "none.zip", "--episodes", "0"], "--episodes 0: must be at least 1"),
+        (["gap", "--grid", "--policy", "none.zip", "--batch-size", "0"], "--batch-size 0: must be at least 1"),
+        (["gap", "--grid", "--policy", "none.zip", "--pitch-range", "3", "2"], "--pitch-range 3 2: need 0 < LOW"),
+        (["gap", "--grid", "--policy", "none.zip", "--friction-range", "0", "1"], "--friction-range 0 1"),
+    )],
     Case("plot-missing", lambda f, t: ["plot", "fig10", str(f / "none")], ("metrics.csv not found",), "plot"),
     Case("compare-missing", lambda f, t: ["compare", str(f / "none")], ("not found",), "compare"),
 ]
