@@ -334,6 +334,14 @@ def run_heldout(policies_by_label: Mapping[str, str | pathlib.Path], out_dir: st
             raise HeldoutError(f"held-out axis {key}={values!r}: expected finite values of one of {sorted(NOMINAL)}")
         if key == "latency_steps" and any(float(v) < 0 or not float(v).is_integer() for v in values):
             raise HeldoutError(f"held-out latency_steps={list(values)!r}: need whole control steps >= 0")
+    cells = make_cells(axes)
+    from bottlefarm.evaluation.realism import RealismConfigError
+
+    for c in cells:  # each cell's realism is checked here, not first in a worker after episodes ran
+        try:
+            c.realism()
+        except RealismConfigError as e:
+            raise HeldoutError(f"held-out cell {c.conditions}: {e}") from None
     loaded = {label: policies.load_policy(path) for label, path in policies_by_label.items()}  # fail early
     ranges = {label: _training_ranges(p) for label, p in loaded.items()}
     out = pathlib.Path(out_dir)
@@ -341,7 +349,6 @@ def run_heldout(policies_by_label: Mapping[str, str | pathlib.Path], out_dir: st
     log = out / "episodes.jsonl"
     if log.exists() and not resume:
         raise HeldoutError(f"{log} exists: pass --resume to finish that evaluation, or choose another --out")
-    cells = make_cells(axes)
     done = _read_done(log) if resume else []
     have = {(e["policy"], e["map"], tuple(e["index"]), e["episode"]) for e in done}
     todo = [(label, c, k, seed + n * episodes + k) for label in loaded for n, c in enumerate(cells)

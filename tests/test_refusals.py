@@ -251,6 +251,7 @@ CASES = [
         (["quickstart", "--gap-runs", "-1"], "--gap-runs -1: must be at least 1"),
         (["compare", "none", "--converge-tol", "1.5"], r"--converge-tol 1.5: need a fraction .* in \(0, 1\)"),
         (["gap", "--heldout", "--policy", "a=none.zip", "--jobs", "0"], "--jobs 0: must be at least 1"),
+        (["gap", "--heldout", "--policy", "a=none.zip", "--servo-gain-scale", "0"], r"servo_gain_scale.: 0\.0.*\(0, 1"),
         (["gap", "--grid", "--policy", "none.zip", "--pitches", "0"], "--pitches 0: must be at least 1"),
         (["gap", "--grid", "--policy", "none.zip", "--episodes", "0"], "--episodes 0: must be at least 1"),
         (["gap", "--grid", "--policy", "none.zip", "--batch-size", "0"], "--batch-size 0: must be at least 1"),
