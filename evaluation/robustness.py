@@ -334,12 +334,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         if not 0 < lo <= hi:
             raise UserError(f"{option} {lo:g} {hi:g}: need 0 < LOW <= HIGH")
     P, F = grid_axes(tuple(args.pitch_range), tuple(args.friction_range), args.pitches, args.frictions)
-    try:  # a CheckpointError is a UserError already; a ValueError names the policy or option
+    try:
         res = run_grid(pols, P, F, args.out, episodes=args.episodes, seed=args.seed, batch_size=args.batch_size,
                        side=args.side)
-    except ValueError as e:
-        if isinstance(e, UserError):
-            raise
+    except UserError:  # e.g. a CheckpointError, which is a ValueError too
+        raise
+    except ValueError as e:  # names the policy or option
         raise UserError(str(e)) from e
     rates = {k: {"overall_success_rate": v["overall_success_rate"]} for k, v in res["policies"].items()}
     print(json.dumps(rates, indent=2))
