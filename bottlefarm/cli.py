@@ -21,7 +21,12 @@ def _sweep_config(args: argparse.Namespace):
     if getattr(args, "out", None):
         sets.append(f"out={args.out}")
     config = args.config
-    if config is None and getattr(args, "resume", False):
+    if config is None and not getattr(args, "resume", False):
+        from bottlefarm.train.sweep import SweepConfigError, shipped_configs
+
+        raise SweepConfigError(f"give a sweep with --config: a YAML file or a shipped name "
+                               f"({', '.join(shipped_configs())}), e.g. `bottlefarm train --config quick`")
+    if config is None:
         from bottlefarm.train.resume_check import ResumeError
 
         out = pathlib.Path(args.out) if args.out else load_sweep(None, sets).out_dir
@@ -33,6 +38,8 @@ def _sweep_config(args: argparse.Namespace):
 
 
 def _train(args: argparse.Namespace) -> int:
+    if args.trainer == "brax" and args.resume:
+        raise UserError("--trainer brax trains in one call and saves no state to resume; --resume is the farm's")
     cfg = _sweep_config(args)
     from bottlefarm.train import distributed
 
@@ -48,6 +55,9 @@ def _train(args: argparse.Namespace) -> int:
     if args.trainer == "brax":
         from bottlefarm.train import brax_ppo
 
+        if cfg.n_runs > 1:
+            print(f"note: --trainer brax trains run 0 of the {cfg.n_runs} (seed {cfg.seed}); the farm trains "
+                  f"them all", file=sys.stderr)
         result = brax_ppo.train_sweep(cfg)
         print(json.dumps(result, indent=2))
         return 0
@@ -222,7 +232,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
 
     q = sub.add_parser("quickstart", help="the whole chain: train, Fig. 10, compare, deploy, pipeline, Fig. 11")
-    q.add_argument("--out", default="results/quickstart", help="folder for every artifact")
+    q.add_argument("--out", default="results/quickstart", help="folder for every artifact (default results/quickstart)")
     q.add_argument("--config", default=None,
                    help="sweep YAML or shipped config name (default quick on CPU, paper on GPU)")
     q.add_argument("--set", action="append", metavar="KEY=VALUE", help="sweep config override")
@@ -241,7 +251,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--resume", action="store_true", help="continue from the last saved chunk")
     t.add_argument("--out", default=None, help="output folder (default results/<sweep name>)")
     t.add_argument("--trainer", choices=["farm", "brax"], default="farm",
-                   help="farm: our vmapped SB3-PPO; brax: brax.training's ppo.train, one run")
+                   help="farm (default): every run, vmapped, SB3's PPO maths, checkpoints for deploy; brax: "
+                        "brax.training's ppo.train of run 0 as a reference (brax_status.json, no checkpoints)")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
     t.set_defaults(func=_train)
 
@@ -249,14 +260,15 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("figure", choices=["fig10"],
                     help="fig10: episode length and reward over env steps, mean +- std of runs")
     pl.add_argument("sweeps", nargs="+", help="results/<sweep> folders, overlaid")
-    pl.add_argument("--out", default="fig10.png", help="PNG path (a CSV of the curves beside it)")
+    pl.add_argument("--out", default="fig10.png", help="PNG path, a CSV of the curves beside it (default fig10.png)")
     pl.set_defaults(func=_plot)
 
     c = sub.add_parser("compare", help="per-run table, best run and across-sweep stats")
     c.add_argument("sweeps", nargs="+", help="results/<sweep> folders")
-    c.add_argument("--out", default="compare.png", help="PNG path (a CSV of the table beside it)")
+    c.add_argument("--out", default="compare.png",
+                   help="PNG path, the table's CSV and compare_summary.json beside it (default compare.png)")
     c.add_argument("--converge-tol", type=float, default=0.05,
-                   help="converged: ep_rew_mean within this fraction of the final plateau")
+                   help="converged: ep_rew_mean within this fraction of the final plateau (default 0.05)")
     c.set_defaults(func=_compare)
 
     d = sub.add_parser("deploy", help="farm run -> stable-baselines3 PPO zip (or ONNX), verified")
@@ -278,8 +290,8 @@ def build_parser() -> argparse.ArgumentParser:
     pp = sub.add_parser("pipeline", help="the CPU full task with an SB3 policy: Table 1 and .rrd files")
     pp.add_argument("--policy", required=True, help="SB3 PPO zip (from `bottlefarm deploy`)")
     pp.add_argument("--runs", type=int, default=10, help="full-task executions (default 10)")
-    pp.add_argument("--seed", type=int, default=0, help="seed of the bottle placements")
-    pp.add_argument("--out", default="results/pipeline", help="output folder")
+    pp.add_argument("--seed", type=int, default=0, help="seed of the bottle placements (default 0)")
+    pp.add_argument("--out", default="results/pipeline", help="output folder (default results/pipeline)")
     pp.add_argument("--no-rrd", action="store_true", help="skip the rerun recordings")
     pp.add_argument("--spawn", action="store_true", help="also open a rerun viewer")
     pp.set_defaults(func=_pipeline)
@@ -352,12 +364,12 @@ def _command_name(argv: list[str]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     """Run one subcommand; returns its exit status. A `UserError` (a bad input) prints
-    `bottlefarm <command>: error: <message>` and returns 2, unless `--debug` (first argument) or
+    `bottlefarm <command>: error: <message>` and returns 2, unless `--debug` (anywhere on the line) or
     `BOTTLEFARM_DEBUG=1` asks for its traceback; other exceptions propagate."""
     argv = sys.argv[1:] if argv is None else list(argv)
     debug = debug_enabled()
-    if argv[:1] == ["--debug"]:
-        argv, debug = argv[1:], True
+    if "--debug" in argv:  # before or after the subcommand
+        argv, debug = [a for a in argv if a != "--debug"], True
     from bottlefarm.mjx_env.xla import prepare_jax
 
     prepare_jax()  # MUJOCO_GL=egl where libEGL is found; XLA flags only if JAX is not imported yet

@@ -17,6 +17,9 @@ N_VERIFY = 10_000
 def select_run(sweep_dir: pathlib.Path, run: int | None) -> tuple[int, pathlib.Path]:
     """The run folder to deploy: `run`, or the non-failed run with the best final reward."""
     ck = pathlib.Path(sweep_dir) / "checkpoints"
+    if not pathlib.Path(sweep_dir).exists():
+        raise convert.CheckpointError(f"{sweep_dir} does not exist: give the results/<sweep> folder of "
+                                      f"`bottlefarm train`")
     if not ck.is_dir():
         raise convert.CheckpointError(f"{sweep_dir} has no checkpoints/ folder: is it a sweep results folder?")
     runs = sorted(p for p in ck.iterdir() if p.name.startswith("run_"))
@@ -31,9 +34,13 @@ def select_run(sweep_dir: pathlib.Path, run: int | None) -> tuple[int, pathlib.P
     for folder in runs:
         try:
             meta = json.loads((folder / "params.json").read_text())
-        except (OSError, json.JSONDecodeError):
-            continue
-        r = meta.get("ep_rew_mean")
+            r = meta.get("ep_rew_mean")
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError, AttributeError) as e:
+            # a damaged run would silently leave the ranking: the best run could be the one skipped
+            why = "missing" if isinstance(e, FileNotFoundError) else "damaged"
+            raise convert.CheckpointError(
+                f"{folder / 'params.json'} is {why}, so the best run cannot be picked; put back a good copy, "
+                f"or name the run to deploy with --run N") from None
         if meta.get("failed"):
             continue
         if r is None:  # an imported policy has no training reward: usable, ranked last

@@ -38,9 +38,10 @@ from typing import Any
 
 import numpy as np
 
-from bottlefarm.common.errors import UserError, describe_yaml_error
+from bottlefarm.common.errors import UserError, check_at_least, describe_yaml_error
 from bottlefarm.evaluation import policies
 from bottlefarm.evaluation.realism import RealismConfig, RealWorld
+from bottlefarm.mjx_env.task import ENV_NAMES
 
 GOAL_RAD = math.pi
 DEFAULT_RUNS = 5
@@ -306,12 +307,14 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
                "one or several --policy LABEL=PATH); see bottlefarm gap --grid --help")
     p.add_argument("--policy", required=True, help="SB3 policy.zip, farm checkpoint folder or sweep folder")
     p.add_argument("--runs", type=int, default=DEFAULT_RUNS, help=f"runs on each side (default {DEFAULT_RUNS})")
-    p.add_argument("--out", default="results/gap", help="output folder (fig11.png, gap.json)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the first run (run i uses seed + i)")
+    p.add_argument("--out", default="results/gap",
+                   help="output folder for fig11.png and gap.json (default results/gap)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the first run, run i using seed + i (default 0)")
     p.add_argument("--realism", action="append", metavar="KEY=VALUE",
                    help="override a RealismConfig field, e.g. latency_steps=3 or friction_range_nm=[0.6,0.8]")
     p.add_argument("--no-realism", action="store_true", help="start from RealismConfig.off() instead of the defaults")
-    p.add_argument("--sim-env", default=None, help="MJX env instead of the policy's training env")
+    p.add_argument("--sim-env", default=None,
+                   help=f"MJX env instead of the policy's training env ({', '.join(ENV_NAMES)})")
     p.add_argument("--sim-set", action="append", metavar="KEY=VALUE", help="TaskConfig override of the sim env")
     p.add_argument("--real-time-limit-s", type=float, default=None,
                    help="time limit of a real-side unscrew, s (default: the sim episode's length)")
@@ -325,6 +328,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         raise UserError(f"--runs {args.runs}: need at least 1 run on each side")
     if args.real_time_limit_s is not None and not args.real_time_limit_s > 0:
         raise UserError(f"--real-time-limit-s {args.real_time_limit_s}: need a time > 0 s")
+    check_at_least({"--seed": (args.seed, 0, "run seeds")})
+    if args.sim_env is not None and args.sim_env not in ENV_NAMES:
+        raise UserError(f"--sim-env {args.sim_env!r}: unknown env; expected one of {', '.join(ENV_NAMES)}")
     base = RealismConfig.off() if args.no_realism else RealismConfig()
     realism = RealismConfig.from_dict(_parse_sets(args.realism, "realism"), base)
     sim_overrides = _parse_sets(args.sim_set, "sim-set") if args.sim_set else None

@@ -390,8 +390,9 @@ def run_heldout(policies_by_label: Mapping[str, str | pathlib.Path], out_dir: st
 
 def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.ArgumentParser:
     p = parser or argparse.ArgumentParser(prog="bottlefarm gap --heldout", description=__doc__.split("\n")[0])
-    p.add_argument("--policy", action="append", required=True, metavar="LABEL=PATH",
-                   help="policy (SB3 zip, checkpoint or sweep folder: its best run), repeatable")
+    p.add_argument("--policy", action="append", required=True, metavar="[LABEL=]PATH",
+                   help="policy (SB3 zip, checkpoint or sweep folder: its best run), repeatable; LABEL "
+                        "defaults to the file name")
     p.add_argument("--episodes", type=int, default=10, help="episodes per cell (default 10)")
     for key, values in DEFAULT_AXES.items():
         p.add_argument(f"--{key.replace('_', '-')}", type=float, nargs="+", default=list(values), metavar="V",
@@ -413,7 +414,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         pols = parse_policies(args.policy)
     except ValueError as e:
         raise HeldoutError(str(e)) from None
-    check_at_least({"--jobs": (args.jobs, 1, "worker processes")})
+    check_at_least({"--jobs": (args.jobs, 1, "worker processes"), "--seed": (args.seed, 0, "episode seeds")})
     axes = {key: tuple(getattr(args, key)) for key in DEFAULT_AXES}
     res = run_heldout(pols, args.out, episodes=args.episodes, axes=axes, seed=args.seed, jobs=args.jobs,
                       resume=args.resume)

@@ -40,6 +40,11 @@ def load_policy(path: str | pathlib.Path) -> LoadedPolicy:
             run, folder = export.select_run(path, None)
         if (folder / "params.npz").is_file():
             return _from_checkpoint(folder, run)
+    if not path.exists():
+        hint = ("; LABEL=PATH names a policy only for `gap --grid` and `gap --heldout`"
+                if "=" in str(path) and pathlib.Path(str(path).partition("=")[2]).exists() else
+                "; `bottlefarm deploy results/<sweep>` writes a policy.zip")
+        raise convert.CheckpointError(f"policy {path} does not exist{hint}")
     raise convert.CheckpointError(
         f"policy {path}: expected an SB3 policy.zip, a farm checkpoint folder holding params.npz/params.json "
         "(results/<sweep>/checkpoints/run_XXX) or a sweep folder with checkpoints/")
@@ -63,6 +68,12 @@ def _from_checkpoint(folder: pathlib.Path, run: int | None) -> LoadedPolicy:
     from bottlefarm.train import results
 
     state_dict, meta, npz = convert.load_farm_checkpoint(folder)
+    if meta.get("failed"):  # its parameters froze at their last finite values
+        n = meta.get("run", run)
+        raise convert.CheckpointError(
+            f"policy {folder}: run {n} was marked failed by the farm (a non-finite loss); evaluate a healthy "
+            f"run (a sweep folder picks the best one), or deploy this one on purpose with `bottlefarm deploy "
+            f"<sweep> --run {n} --allow-failed` and pass the zip, whose metadata records the failure")
     params, _ = results.load_run_checkpoint(folder)
     model = convert.build_sb3(state_dict, meta["network"], meta.get("hparams"))
     return LoadedPolicy(

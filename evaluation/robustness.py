@@ -293,18 +293,19 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     p.add_argument("--policy", action="append", required=True, metavar="[LABEL=]PATH",
                    help="policy (SB3 zip, checkpoint or sweep folder), repeatable; LABEL defaults to the file name")
     p.add_argument("--pitch-range", type=float, nargs=2, default=DEFAULT_PITCH_MM, metavar=("LOW", "HIGH"),
-                   help="thread pitch, mm/turn")
+                   help="thread pitch, mm/turn (default {:g} {:g})".format(*DEFAULT_PITCH_MM))
     p.add_argument("--friction-range", type=float, nargs=2, default=DEFAULT_FRICTION_NM, metavar=("LOW", "HIGH"),
-                   help="cap friction, N*m")
-    p.add_argument("--pitches", type=int, default=DEFAULT_N, help="grid rows")
-    p.add_argument("--frictions", type=int, default=DEFAULT_N, help="grid columns")
-    p.add_argument("--episodes", type=int, default=DEFAULT_EPISODES, help="episodes per cell")
+                   help="cap friction, N*m (default {:g} {:g})".format(*DEFAULT_FRICTION_NM))
+    p.add_argument("--pitches", type=int, default=DEFAULT_N, help="grid rows (default %(default)s)")
+    p.add_argument("--frictions", type=int, default=DEFAULT_N, help="grid columns (default %(default)s)")
+    p.add_argument("--episodes", type=int, default=DEFAULT_EPISODES, help="episodes per cell (default %(default)s)")
     p.add_argument("--batch-size", type=int, default=None, help="worlds per jitted step (default: all)")
     p.add_argument("--side", choices=SIDES, default="sim",
                    help="sim: MJX unscrew_thread (batched); real: the CPU full-task unscrew stage (grasps can slip)")
     p.add_argument("--out", default="results/gap",
-                   help="output folder (robustness.png and .json; robustness_real.* with --side real)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the episodes' draws")
+                   help="output folder for robustness.png and .json, robustness_real.* with --side real "
+                        "(default results/gap)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the episodes' draws (default 0)")
     return p
 
 
@@ -329,7 +330,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         raise UserError(str(e)) from None
     check_at_least({"--pitches": (args.pitches, 1, "grid rows"), "--frictions": (args.frictions, 1, "grid columns"),
                     "--episodes": (args.episodes, 1, "episodes per cell"),
-                    "--batch-size": (args.batch_size, 1, "worlds per jitted step")})
+                    "--batch-size": (args.batch_size, 1, "worlds per jitted step"),
+                    "--seed": (args.seed, 0, "episode seeds")})
     for option, (lo, hi) in (("--pitch-range", args.pitch_range), ("--friction-range", args.friction_range)):
         if not 0 < lo <= hi:
             raise UserError(f"{option} {lo:g} {hi:g}: need 0 < LOW <= HIGH")

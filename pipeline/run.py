@@ -86,7 +86,14 @@ def load_policy(path: str | pathlib.Path):
     pipeline stage runs."""
     from bottlefarm.deploy import convert
 
-    return convert.load_sb3_policy(path, hint=f": make one with `bottlefarm deploy results/<sweep> --out {path}`")
+    path = pathlib.Path(path)
+    if (path / "checkpoints").is_dir() or (path / "params.npz").is_file():  # a sweep or one run's checkpoint
+        hint = (f"; the pipeline runs an SB3 zip: `bottlefarm deploy {path} --out policy.zip`, then "
+                f"--policy policy.zip" if (path / "checkpoints").is_dir() else
+                "; the pipeline runs an SB3 zip: `bottlefarm deploy <its sweep> --run N --out policy.zip`")
+    else:
+        hint = f": make one with `bottlefarm deploy results/<sweep> --out {path}`"
+    return convert.load_sb3_policy(path, hint=hint)
 
 
 def _settled_scene(bottle_xy) -> tuple[mujoco.MjModel, mujoco.MjData]:

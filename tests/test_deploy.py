@@ -115,8 +115,11 @@ def test_refusals_write_nothing(sweep, tmp_path):
     (folder / "params.npz").unlink()
     with pytest.raises(convert.CheckpointError, match="missing"):
         export.deploy_run(bad, out)
-    with pytest.raises(convert.CheckpointError, match="no checkpoints"):
+    with pytest.raises(convert.CheckpointError, match="nothing does not exist"):
         export.deploy_run(tmp_path / "nothing", out)
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(convert.CheckpointError, match="no checkpoints"):
+        export.deploy_run(tmp_path / "empty", out)
     assert not out.exists() and not list(tmp_path.glob("**/*.zip"))
 
 

@@ -127,3 +127,12 @@ def test_steps_to_converge_ignore_partial_windows(tmp_path):
     _, table = plots.run_table(a)
     assert table[0]["steps_to_converge"] == 512.0 * 5
     assert plots.steps_to_converge(np.array(rewards[0]), 512.0 * np.arange(1, 7)) == 512.0
+
+
+def test_outputs_are_named_as_written_and_counts_print_whole(tmp_path):
+    """`--out fig` writes fig.png (matplotlib's default suffix) and reports that name; a step count
+    prints as 19456, not 1.946e+04, while small values keep four significant digits."""
+    a = write_sweep(tmp_path / "a", [[1.0] * UPDATES] * 2, [[10] * UPDATES] * 2, [[100] * UPDATES] * 2)
+    paths = plots.fig10([a], tmp_path / "fig")
+    assert paths[0] == tmp_path / "fig.png" and paths[0].is_file() and not (tmp_path / "fig").exists()
+    assert plots._fmt(19456.0) == "19456" and plots._fmt(-26.04321) == "-26.04" and plots._fmt(float("nan")) == "-"

@@ -96,6 +96,13 @@ def _copy(trained: pathlib.Path, folder: pathlib.Path) -> pathlib.Path:
     return out
 
 
+def _damaged(trained: pathlib.Path, folder: pathlib.Path, name: str, text: str) -> pathlib.Path:
+    """A copy of the trained sweep with `name` (relative to it) overwritten by `text`."""
+    out = _copy(trained, folder)
+    (out / name).write_text(text)
+    return out
+
+
 def _damaged_resume(name: str, damage: Callable[[pathlib.Path], None]):
     def setup(folder, trained):
         out = _copy(trained, folder)
@@ -224,7 +231,12 @@ CASES = [
     Case("deploy-obs-10-checkpoint", lambda f, t: ["deploy", _checkpoint_of_obs_size(f, 10), "--out", str(f / "p.zip")],
          ("10 observations", "needs 24 observations"), "deploy"),
     Case("deploy-no-sweep", lambda f, t: ["deploy", str(f / "none"), "--out", str(f / "p.zip")],
+         ("none does not exist", "results/<sweep> folder"), "deploy"),
+    Case("deploy-not-a-sweep", lambda f, t: ["deploy", str(f), "--out", str(f / "p.zip")],
          ("no checkpoints/ folder",), "deploy"),
+    Case("deploy-damaged-params-json", lambda f, t: ["deploy", str(_damaged(t, f, "checkpoints/run_001/params.json",
+                                                                            "garbage")), "--out", str(f / "p.zip")],
+         (r"run_001/params\.json is damaged", "--run N"), "deploy", needs_sweep=True),
     Case("deploy-format", lambda f, t: ["deploy", str(f), "--format", "onnx", "--out", "x.zip"],
          ("writes a .onnx file",), "deploy"),
     Case("gap-obs-10", lambda f, t: ["gap", "--policy", str(sb3_zip(f / "p10.zip", 10)), "--out", str(f / "gap")],
@@ -259,6 +271,33 @@ CASES = [
         (["gap", "--grid", "--policy", "none.zip", "--friction-range", "0", "1"], "--friction-range 0 1"),
     )],
     Case("plot-missing", lambda f, t: ["plot", "fig10", str(f / "none")], ("metrics.csv not found",), "plot"),
+    *[Case(f"{cmd}-config-{kind}", lambda f, t, cmd=cmd, text=text: [
+        *cmd.split(), str(_damaged(t, f, "config.yaml", text)), "--out", str(f / "new" / "x.png")],
+        (r"config\.yaml is damaged", words), cmd.split()[0], needs_sweep=True)
+      for cmd in ("plot fig10", "compare") for kind, text, words in (
+          ("not-a-mapping", "garbage\n", "expected a sweep config mapping"),
+          ("not-yaml", "a: [\n", "not valid YAML"))],
+    Case("plot-status-json", lambda f, t: ["plot", "fig10", str(_damaged(t, f, "status.json", "{")),
+                                           "--out", str(f / "new" / "x.png")],
+         (r"status\.json is damaged",), "plot", needs_sweep=True),
+    Case("train-no-config", lambda f, t: ["train", "--no-progress"],
+         ("give a sweep with --config", "quick"), "train"),
+    Case("train-brax-resume", lambda f, t: ["train", "--config", QUICK, "--trainer", "brax", "--resume"],
+         ("--resume is the farm's",), "train"),
+    Case("pipeline-sweep-folder", lambda f, t: ["pipeline", "--policy", str(_copy(t, f)), "--out", str(f / "pipe")],
+         ("is a folder", r"bottlefarm deploy .*sweep --out policy\.zip"), "pipeline", needs_sweep=True),
+    *[Case(f"gap{'-' + mode if mode else ''}-seed", lambda f, t, mode=mode: [
+        "gap", *([f"--{mode}"] if mode else []), "--policy", "none.zip", "--seed", "-1"],
+        ("--seed -1: must be at least 0",), "gap") for mode in ("", "grid", "heldout")],
+    Case("gap-sim-env", lambda f, t: ["gap", "--policy", "none.zip", "--sim-env", "foo"],
+         ("--sim-env 'foo': unknown env", "unscrew_thread"), "gap"),
+    Case("gap-missing-policy", lambda f, t: ["gap", "--policy", "none.zip", "--out", "g"],
+         ("policy none.zip does not exist", "bottlefarm deploy"), "gap"),
+    Case("gap-label-without-grid", lambda f, t: ["gap", "--policy", "a=" + str(sb3_zip(f / "p.zip")), "--out", "g"],
+         ("does not exist", "LABEL=PATH names a policy only for `gap --grid` and `gap --heldout`"), "gap"),
+    Case("gap-failed-run", lambda f, t: ["gap", "--policy", str(_copy(t, f) / "checkpoints" / "run_003"),
+                                         "--out", "g"],
+         ("run 3 was marked failed", "--allow-failed"), "gap", needs_sweep=True),
     Case("compare-missing", lambda f, t: ["compare", str(f / "none")], ("not found",), "compare"),
 ]
 
@@ -358,3 +397,13 @@ def test_pipeline_config_refuses_placements_off_the_table(field, value, words):
 
     with pytest.raises(UserError, match=re.escape(words)):
         run.PipelineConfig(**{field: value})
+
+
+def test_debug_after_the_subcommand_shows_the_traceback(tmp_path):
+    """`--debug` works before or after the subcommand: the refused input's error propagates."""
+    from bottlefarm.train.sweep import SweepConfigError
+
+    bad = _write(tmp_path, "bad.yaml", "name: x\nppo:\n\tn_envs: 4\n")
+    for argv in (["--debug", "train", "--config", bad], ["train", "--config", bad, "--debug"]):
+        with pytest.raises(SweepConfigError, match="never tabs"):
+            cli.main(argv)

@@ -23,6 +23,7 @@ import warnings
 from collections.abc import Sequence
 
 import numpy as np
+import yaml
 
 from bottlefarm.train.keyvalue import load_yaml
 from bottlefarm.train.results import read_metrics
@@ -53,7 +54,12 @@ def load_sweep_metrics(folder: str | pathlib.Path) -> tuple[str, dict[str, np.nd
     name = folder.name
     status = folder / "status.json"
     if status.exists():
-        name = json.loads(status.read_text()).get("sweep", name)
+        try:
+            saved = json.loads(status.read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError) as e:
+            raise ValueError(f"{status} is damaged (not JSON: {e}); delete it to plot {folder} "
+                             f"under its folder's name") from None
+        name = saved.get("sweep", name) if isinstance(saved, dict) else name
     return name, read_metrics(path)
 
 
@@ -62,7 +68,19 @@ def stats_window(folder: str | pathlib.Path) -> int:
     path = pathlib.Path(folder) / "config.yaml"
     if not path.exists():
         return DEFAULT_WINDOW
-    return int((load_yaml(path.read_text()).get("ppo") or {}).get("stats_window", DEFAULT_WINDOW))
+    try:
+        saved = load_yaml(path.read_text())
+    except yaml.YAMLError as e:
+        raise ValueError(f"{path} is damaged (not valid YAML: {str(e).splitlines()[0]}); put back the "
+                         f"sweep's config or delete the file (the window is then SB3's {DEFAULT_WINDOW})") from None
+    try:
+        window = (saved.get("ppo") or {}).get("stats_window", DEFAULT_WINDOW)
+    except AttributeError:  # the file or its ppo entry is not a mapping
+        window = None
+    if isinstance(window, bool) or not isinstance(window, int) or window < 1:
+        raise ValueError(f"{path} is damaged: expected a sweep config mapping with ppo.stats_window a "
+                         f"positive integer, got {saved!r:.80}; put back the sweep's config or delete the file")
+    return window
 
 
 def _load_all(folders) -> list[tuple[str, dict[str, np.ndarray]]]:
@@ -106,16 +124,23 @@ def curves(m: dict[str, np.ndarray], window: int = DEFAULT_WINDOW) -> dict[str, 
     return out
 
 
+def _png_path(out: str | pathlib.Path) -> pathlib.Path:
+    """`out` as given, with `.png` added when it has no suffix (matplotlib would add it silently)."""
+    out = pathlib.Path(out)
+    return out if out.suffix else out.with_name(out.name + ".png")
+
+
 def fig10(folders: Sequence[str | pathlib.Path], out: str | pathlib.Path = "fig10.png"):
     """Fig. 10 PNG at `out` and the curves as CSV beside it (one row per sweep and update,
     `window_full` 0 and NaN values before the curve starts); returns both paths."""
     plt = _matplotlib()
-    out = pathlib.Path(out)
+    out = _png_path(out)
+    loaded = [(name, m, stats_window(folder)) for folder, (name, m) in
+              zip(folders, _load_all(folders), strict=True)]  # every folder read before anything is written
     out.parent.mkdir(parents=True, exist_ok=True)
     fig, (ax_len, ax_rew) = plt.subplots(1, 2, figsize=(11, 4.6))
     rows, windows, bounded = [], set(), []
-    for folder, (name, m) in zip(folders, _load_all(folders), strict=True):
-        window = stats_window(folder)
+    for name, m, window in loaded:
         windows.add(window)
         if not window_full(m, window)[1]:
             bounded.append(name)
@@ -199,7 +224,10 @@ def run_table(folder: str | pathlib.Path, tol: float = 0.05, name: str | None = 
 
 def _fmt(v) -> str:
     if isinstance(v, float):
-        return "-" if not np.isfinite(v) else f"{v:.4g}"
+        if not np.isfinite(v):
+            return "-"
+        # counts such as steps to converge print whole (19456, not 1.946e+04)
+        return f"{v:.0f}" if abs(v) >= 1e4 else f"{v:.4g}"
     return str(v)
 
 
@@ -251,9 +279,9 @@ def compare(folders: Sequence[str | pathlib.Path], out: str | pathlib.Path = "co
             converge_tol: float = 0.05) -> tuple[str, list[pathlib.Path]]:
     """Text table (per run, best run, across sweeps), a PNG at `out` and a CSV beside it."""
     plt = _matplotlib()
-    out = pathlib.Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
+    out = _png_path(out)
     tables = [run_table(f, converge_tol, name, m) for f, (name, m) in zip(folders, _load_all(folders), strict=True)]
+    out.parent.mkdir(parents=True, exist_ok=True)
     summary = [_summary(name, rows) for name, rows in tables]
     lines = format_table([r for _, rows in tables for r in rows], RUN_COLUMNS)
     lines += ["", "across sweeps:", *format_table(summary, list(summary[0]))]
