@@ -212,6 +212,10 @@ def main(out: str = "results/quickstart", config: str | None = None, sets: list[
     failed = summary["train"]["failed_runs"] or "none"
     print(f"{verb} {cfg.n_runs} runs (failed: {failed}); deployed run {deployed['run']}")
     print(f"full task: {summary['pipeline_successes']} successes (Table 1 in {summary['artifacts']['table1']})")
+    steps = {side: gap_result[side]["steps_to_goal_mean"] for side in ("sim", "real")}
+    steps = {side: "never" if v is None else f"{v:.1f}" for side, v in steps.items()}  # None: no run got there
+    print(f"sim-to-real gap: RMSE of the relative-angle curves {gap_result['rmse_rad']:.2f} rad; steps to goal "
+          f"sim {steps['sim']}, real {steps['real']} (Fig. 11 in {summary['artifacts']['fig11']})")
     for k, v in summary["artifacts"].items():
         if isinstance(v, list):
             v = f"{v[0]} ... {v[-1]} ({len(v)} files)" if len(v) > 3 else ", ".join(v)

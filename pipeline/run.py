@@ -256,6 +256,11 @@ def run_pipeline(policy_path: str, cfg: PipelineConfig = PipelineConfig(), progr
     try:
         policy = load_policy(policy_path)
         out.mkdir(parents=True, exist_ok=True)
+        stale = sorted(out.glob("run_[0-9][0-9].rrd"))  # an earlier run's: Table 1 would not describe them
+        for path in stale:
+            path.unlink()
+        if stale:
+            progress(f"removed {len(stale)} recordings of an earlier pipeline run in {out}")
         for k, xy in enumerate(placements(cfg)):
             rrd = out / f"run_{k:02d}.rrd" if cfg.rrd else None
             rec = run_once(policy, xy, rrd, cfg.spawn)

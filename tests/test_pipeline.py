@@ -37,6 +37,8 @@ def pipeline_run(tmp_path_factory):
         f"run.run_pipeline({str(tmp / 'policy.zip')!r}, {cfg}); "
         "bad = [m for m in ('jax', 'flax', 'brax') if m in sys.modules]; assert not bad, bad"
     )
+    (tmp / "out").mkdir()
+    (tmp / "out" / "run_05.rrd").write_bytes(b"an earlier pipeline run's recording")
     env = {**os.environ, "PYTHONPATH": str(REPO), "MUJOCO_GL": "egl"}
     subprocess.run([sys.executable, "-c", code], check=True, cwd=tmp, env=env, timeout=600)
     return tmp / "out"
@@ -58,6 +60,7 @@ def test_full_task_succeeds_within_paper_times(pipeline_run):
 
 
 def test_rrd_holds_the_run(pipeline_run):
+    assert sorted(p.name for p in pipeline_run.glob("*.rrd")) == ["run_00.rrd"]  # the earlier run_05 removed
     rrd = pipeline_run / "run_00.rrd"
     exe = pathlib.Path(sys.executable).parent / "rerun"
     env = {**os.environ, "CI": "1"}  # no usage analytics from the CLI
