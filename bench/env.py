@@ -107,4 +107,5 @@ def _write(out, env_name, n_sub, dev, n_steps, rows, env=None) -> dict:
     path = pathlib.Path(out)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(result, indent=2))
+    print(f"wrote {path}")
     return result

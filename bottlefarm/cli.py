@@ -8,6 +8,7 @@ import json
 import os
 import pathlib
 import sys
+import warnings
 
 from bottlefarm.common.errors import UserError, check_at_least, debug_enabled, format_error
 
@@ -79,9 +80,16 @@ def _plot(args: argparse.Namespace) -> int:
     from bottlefarm.train import plots
 
     try:
-        paths = plots.fig10(args.sweeps, out=args.out)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", plots.EmptyCurveWarning)
+            paths = plots.fig10(args.sweeps, out=args.out)
     except (FileNotFoundError, ValueError) as e:  # plots names the folder or file
         raise UserError(str(e)) from e
+    for w in caught:
+        if issubclass(w.category, plots.EmptyCurveWarning):
+            print(f"warning: {w.message}", file=sys.stderr)
+        else:
+            warnings.showwarning(w.message, w.category, w.filename, w.lineno)
     print("wrote " + ", ".join(str(p) for p in paths))
     return 0
 
@@ -104,6 +112,13 @@ def _deploy(args: argparse.Namespace) -> int:
     from bottlefarm.deploy import export
 
     if args.import_zip:
+        ignored = [name for name, given in (("a sweep folder", args.sweep), ("--run", args.run is not None),
+                                            ("--best", args.best), ("--best-checkpoint", args.best_checkpoint),
+                                            ("--allow-failed", args.allow_failed),
+                                            ("--format onnx", args.format == "onnx")) if given]
+        if ignored:
+            raise UserError(f"--import turns an SB3 zip into a farm checkpoint and takes only --out; drop "
+                            f"{', '.join(ignored)}")
         folder = export.import_zip(args.import_zip, args.out or "results/imported")
         print(f"wrote farm checkpoint {folder}")
         return 0
@@ -120,7 +135,8 @@ def _deploy(args: argparse.Namespace) -> int:
     if info.get("failed"):
         print(f"warning: run {info['run']} was marked failed by the farm at update {info.get('failed_at_update')}; "
               f"deployed its last finite parameters as asked (--allow-failed)", file=sys.stderr)
-    print(f"run {info['run']} of {info['sweep']} -> {info['out']} ({args.format}); max |JAX - torch| on "
+    which = "best-reward checkpoint" if args.best_checkpoint else "last checkpoint"
+    print(f"run {info['run']} of {info['sweep']} ({which}) -> {info['out']} ({args.format}); max |JAX - torch| on "
           f"{d['n_observations']} observations: action {d['action']:.2e}, value {d['value']:.2e}, "
           f"log_std {d['log_std']:.2e}")
     if "onnx_max_abs_diff" in info:
@@ -175,8 +191,10 @@ def _bench(args: argparse.Namespace) -> int:
         "env": {"--steps": (args.steps, 1, "timed control steps"),
                 "--batch-sizes": (min(args.batch_sizes), 1, "worlds in every batch")},
         "farm": {"--sb3-steps": (args.sb3_steps, 2, "env steps per SB3 process (its minibatch needs 2)"),
-                 "--sb3-procs": (args.sb3_procs, 1, "SB3 processes")},
-        "quickstart": {"--max-other": (args.max_other, 0, "CPU seconds per second")},
+                 "--sb3-procs": (args.sb3_procs, 1, "SB3 processes"), "--runs": (args.runs, 1, "PPO runs"),
+                 "--timesteps": (args.timesteps, 1, "env steps per run")},
+        "quickstart": {"--max-other": (args.max_other, 0, "CPU seconds per second"),
+                       "--runs": (args.runs, 1, "cold quickstarts")},
     }[args.what]
     check_at_least(checks)
     if args.what == "farm":

@@ -342,13 +342,16 @@ def run_heldout(policies_by_label: Mapping[str, str | pathlib.Path], out_dir: st
             c.realism()
         except RealismConfigError as e:
             raise HeldoutError(f"held-out cell {c.conditions}: {e}") from None
-    loaded = {label: policies.load_policy(path) for label, path in policies_by_label.items()}  # fail early
-    ranges = {label: _training_ranges(p) for label, p in loaded.items()}
     out = pathlib.Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     log = out / "episodes.jsonl"
     if log.exists() and not resume:
         raise HeldoutError(f"{log} exists: pass --resume to finish that evaluation, or choose another --out")
+    if resume and not log.is_file():
+        raise HeldoutError(f"--resume: {log} does not exist, so there is no evaluation to finish in {out}; "
+                           f"drop --resume to start one, or give the --out of the interrupted one")
+    loaded = {label: policies.load_policy(path) for label, path in policies_by_label.items()}  # fail early
+    ranges = {label: _training_ranges(p) for label, p in loaded.items()}
+    out.mkdir(parents=True, exist_ok=True)
     done = _read_done(log) if resume else []
     have = {(e["policy"], e["map"], tuple(e["index"]), e["episode"]) for e in done}
     todo = [(label, c, k, seed + n * episodes + k) for label in loaded for n, c in enumerate(cells)

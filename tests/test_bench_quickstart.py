@@ -85,7 +85,7 @@ def test_a_refused_input_of_the_quickstart_is_one_line(fake, tmp_path, monkeypat
 
 def test_refused_inputs_are_named(fake, tmp_path, monkeypatch, capsys):
     assert cli.main(["bench", "quickstart", "--runs", "0", "--out", str(tmp_path / "q.json")]) == 2
-    assert "runs must be at least 1, got 0" in capsys.readouterr().err
+    assert "--runs 0: must be at least 1 (cold quickstarts)" in capsys.readouterr().err
     monkeypatch.setattr(bq, "REPO", tmp_path)  # an installed copy: no tests folder beside it
     assert cli.main(["bench", "quickstart", "--tests", "--out", str(tmp_path / "q.json")]) == 2
     assert "no test suite at" in capsys.readouterr().err

@@ -6,6 +6,7 @@ import csv
 import pathlib
 
 import numpy as np
+import pytest
 
 from bottlefarm.train import plots, results
 
@@ -136,3 +137,15 @@ def test_outputs_are_named_as_written_and_counts_print_whole(tmp_path):
     paths = plots.fig10([a], tmp_path / "fig")
     assert paths[0] == tmp_path / "fig.png" and paths[0].is_file() and not (tmp_path / "fig").exists()
     assert plots._fmt(19456.0) == "19456" and plots._fmt(-26.04321) == "-26.04" and plots._fmt(float("nan")) == "-"
+
+
+def test_plot_warns_of_a_sweep_with_no_full_window(tmp_path, capsys):
+    """Too short a sweep draws empty curves: `bottlefarm plot` says so on one line (exit 0)."""
+    from bottlefarm import cli
+
+    a = write_sweep(tmp_path / "a", [[1.0] * UPDATES] * 2, [[10] * UPDATES] * 2, [[5] * UPDATES] * 2)
+    with pytest.warns(plots.EmptyCurveWarning, match="no update's window holds 100"):
+        plots.fig10([a], tmp_path / "lib.png")
+    assert cli.main(["plot", "fig10", str(a), "--out", str(tmp_path / "cli.png")]) == 0
+    err = capsys.readouterr().err
+    assert err.startswith("warning: ") and "curves are empty" in err and "Traceback" not in err

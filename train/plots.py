@@ -124,6 +124,10 @@ def curves(m: dict[str, np.ndarray], window: int = DEFAULT_WINDOW) -> dict[str, 
     return out
 
 
+class EmptyCurveWarning(UserWarning):
+    """A sweep of `fig10` has no point to draw (`bottlefarm plot` prints it as a warning line)."""
+
+
 def _png_path(out: str | pathlib.Path) -> pathlib.Path:
     """`out` as given, with `.png` added when it has no suffix (matplotlib would add it silently)."""
     out = pathlib.Path(out)
@@ -148,6 +152,10 @@ def fig10(folders: Sequence[str | pathlib.Path], out: str | pathlib.Path = "fig1
         n_ok, n_all = int(_healthy(m).sum()), m["run"].shape[0]
         label = f"{name} ({n_ok} runs" + (f", {n_all - n_ok} failed" if n_ok < n_all else "")
         label += ")" if c["full"].any() else f"; no update with {window} episodes)"
+        if not c["full"].any():
+            warnings.warn(f"{name}: no update's window holds {window} finished episodes in every run, so its "
+                          f"curves are empty; train longer, or set a smaller ppo.stats_window", EmptyCurveWarning,
+                          stacklevel=2)
         for ax, short in ((ax_len, "len"), (ax_rew, "rew")):
             mean, std = c[f"{short}_mean"], c[f"{short}_std"]
             (line,) = ax.plot(c["env_steps"], mean, label=label)
