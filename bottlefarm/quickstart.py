@@ -58,6 +58,8 @@ def check_sweep_folder(folder: pathlib.Path) -> dict:
     """The status of the finished sweep in `folder`; a SweepFolderError names what is wrong."""
     status_path = folder / "status.json"
     if not status_path.is_file() or not (folder / "config.yaml").is_file():
+        if (folder / "sweep" / "status.json").is_file():  # a quickstart's folder: its sweep is inside
+            raise SweepFolderError(f"--sweep {folder}: a quickstart's folder; its sweep is --sweep {folder / 'sweep'}")
         raise SweepFolderError(f"--sweep {folder}: no status.json and config.yaml there, so no "
                                f"sweep (`bottlefarm train --out {folder}` writes one)")
     try:

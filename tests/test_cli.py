@@ -143,7 +143,17 @@ def test_quickstart_refuses_a_folder_that_holds_no_finished_sweep(tmp_path, caps
     assert "not finished (4 of 12 updates)" in capsys.readouterr().err
     assert cli.main(["quickstart", "--sweep", str(half), "--set", "n_runs=2", "--out", str(out)]) == 2
     assert "--config and --set only apply to the training it skips" in capsys.readouterr().err
+    (tmp_path / "earlier" / "sweep").mkdir(parents=True)  # a quickstart's folder, given for its sweep
+    (tmp_path / "earlier" / "sweep" / "status.json").write_text("{}")
+    assert cli.main(["quickstart", "--sweep", str(tmp_path / "earlier"), "--out", str(out)]) == 2
+    assert f"its sweep is --sweep {tmp_path / 'earlier' / 'sweep'}" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_version(capsys):
+    with pytest.raises(SystemExit) as e:
+        cli.main(["--version"])
+    assert e.value.code == 0 and capsys.readouterr().out.startswith("bottlefarm ")
 
 
 def test_parse_sets_reads_yaml_values_and_names_the_option():
