@@ -186,7 +186,20 @@ def _quickstart(args: argparse.Namespace) -> int:
     return 0
 
 
+BENCH_OPTIONS = {  # option: the benchmarks that read it (the others would ignore it silently)
+    "--env": ("env",), "--batch-sizes": ("env",), "--steps": ("env",), "--config": ("farm",),
+    "--set": ("env", "farm", "quickstart"), "--runs": ("farm", "quickstart"), "--timesteps": ("farm",),
+    "--results-out": ("farm",), "--no-sb3": ("farm",), "--sb3-steps": ("farm",), "--sb3-procs": ("farm",),
+    "--max-other": ("quickstart",), "--tests": ("quickstart",),
+}
+
+
 def _bench(args: argparse.Namespace) -> int:
+    defaults = build_parser().parse_args(["bench", args.what])
+    for option, modes in BENCH_OPTIONS.items():
+        dest = option.lstrip("-").replace("-", "_")
+        if args.what not in modes and getattr(args, dest) != getattr(defaults, dest):
+            raise UserError(f"{option} is an option of `bench {' | '.join(modes)}`, not of `bench {args.what}`")
     checks = {  # option: (value, least allowed, what it counts), for the benchmark named
         "env": {"--steps": (args.steps, 1, "timed control steps"),
                 "--batch-sizes": (min(args.batch_sizes), 1, "worlds in every batch")},

@@ -260,6 +260,10 @@ CASES = [
         ("env", "--steps", "0"), ("env", "--batch-sizes", "0"), ("farm", "--sb3-steps", "1"),
         ("farm", "--sb3-procs", "0"), ("farm", "--runs", "0"), ("farm", "--timesteps", "0"),
         ("quickstart", "--max-other", "-0.5"), ("quickstart", "--runs", "0"))],
+    Case("bench-env--tests", lambda f, t: ["bench", "env", "--tests"],
+         ("--tests is an option of `bench quickstart`, not of `bench env`",), "bench env"),
+    Case("bench-quickstart--sb3-procs", lambda f, t: ["bench", "quickstart", "--sb3-procs", "2"],
+         (r"--sb3-procs is an option of `bench farm`",), "bench quickstart"),
     *[Case(f"{argv[0]}{[a for a in argv if a.startswith('--')][-1]}", lambda f, t, argv=argv: argv, (words,),
            argv[0]) for argv, words in (  # relative paths: the test runs in its own folder
         (["quickstart", "--pipeline-runs", "0"], r"--pipeline-runs 0: must be at least 1 \(full-task runs\)"),
