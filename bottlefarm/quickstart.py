@@ -61,7 +61,7 @@ def check_sweep_folder(folder: pathlib.Path) -> dict:
         if (folder / "sweep" / "status.json").is_file():  # a quickstart's folder: its sweep is inside
             raise SweepFolderError(f"--sweep {folder}: a quickstart's folder; its sweep is --sweep {folder / 'sweep'}")
         raise SweepFolderError(f"--sweep {folder}: no status.json and config.yaml there, so no "
-                               f"sweep (`bottlefarm train --out {folder}` writes one)")
+                               f"sweep (`bottlefarm train --config CFG --out {folder}` writes one)")
     try:
         status = json.loads(status_path.read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
