@@ -159,6 +159,7 @@ CONFIG_ROWS = [
     (["ppo.gamma=1.5"], r"'ppo'.*gamma must be in \[0, 1\]"),
     (["ppo.learning_rate=.inf"], r"'ppo'.*learning_rate must be a finite number, got inf"),
     (["ppo.ent_coef=.nan"], r"'ppo'.*ent_coef must be a finite number"),
+    (["ppo.ent_coef=nan"], r"'ppo'.*ent_coef must be float, got str 'nan' \(YAML read 'nan' as text.*\.nan"),
     (["learning_rates=[1.0e-3, .inf]", "n_runs=2"], r"'learning_rates': values must be finite"),
     (["total_timesteps=100"], r"'total_timesteps': 100 is less than one PPO update.*= 512.*total_timesteps >= 512"),
     (["env=bottle"], r"'env': got 'bottle'; allowed: \['unscrew', 'unscrew_thread'\]"),

@@ -121,8 +121,15 @@ def _check_type(name: str, value: Any, annotation: str) -> None:
         and all(isinstance(v, int) and not isinstance(v, bool) for v in value),
     }[annotation]
     if not ok:
+        hint = ""
+        if annotation in ("int", "float") and isinstance(value, str):
+            try:
+                float(value)
+                hint = f" (YAML read {value!r} as text: NaN and infinity are spelled .nan and .inf)"
+            except ValueError:
+                pass
         raise TypeError(
-            f"PPOConfig.{name} must be {annotation}, got {type(value).__name__} {value!r}")
+            f"PPOConfig.{name} must be {annotation}, got {type(value).__name__} {value!r}{hint}")
 
 
 def _divisors_near(n: int, target: int) -> list[int]:
