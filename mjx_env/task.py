@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 
 import numpy as np
 
@@ -199,6 +200,7 @@ class TaskConfig:
     """Gaussian noise std on the wrist force reading (off by default)."""
 
     def __post_init__(self):
+        self._check_types()
         checks = {
             "max_delta_rad": self.max_delta_rad > 0,
             "n_substeps": self.n_substeps >= 1,
@@ -225,7 +227,9 @@ class TaskConfig:
             raise ValueError(f"task config mode={self.mode!r}; expected 'dynamic' or 'kinematic'")
         for key in ("pitch_range_m_per_rad", "friction_range_nm", "grip_torque_range_nm"):
             lo, hi = getattr(self, key)
-            if not (0 <= lo <= hi) or (key == "pitch_range_m_per_rad" and lo <= 0):
+            if key == "friction_range_nm" and not 0 <= lo <= hi:
+                raise ValueError(f"task config {key}={(lo, hi)!r}: need 0 <= low <= high")
+            if key != "friction_range_nm" and not 0 < lo <= hi:  # a zero pitch or grip bound holds nothing
                 raise ValueError(f"task config {key}={(lo, hi)!r}: need 0 < low <= high")
         lo, hi = self.servo_kp_scale_range
         if not 0 < lo <= hi <= SERVO_KP_SCALE_MAX:
@@ -235,6 +239,28 @@ class TaskConfig:
         if not (float(lo).is_integer() and float(hi).is_integer() and 0 <= lo <= hi <= MAX_LATENCY_STEPS):
             raise ValueError(f"task config latency_steps_range={(lo, hi)!r}: need whole control "
                              f"steps 0 <= low <= high <= {MAX_LATENCY_STEPS}")
+
+    def _check_types(self) -> None:
+        """Each field of its annotated kind (a NumPy scalar counts as its Python kind), so that a
+        wrong type is refused here by name, not later inside a step as a Python TypeError."""
+        def real(v):
+            return isinstance(v, numbers.Real) and not isinstance(v, bool)
+
+        kinds = {
+            "float": (real, "a number"),
+            "int": (lambda v: isinstance(v, numbers.Integral) and not isinstance(v, bool), "a whole number"),
+            "bool": (lambda v: isinstance(v, (bool, np.bool_)), "true or false"),
+            "str": (lambda v: isinstance(v, str), "a string"),
+            "tuple[float, float]": (lambda v: isinstance(v, (tuple, list)) and len(v) == 2 and all(map(real, v)),
+                                    "a [low, high] pair of numbers"),
+            "tuple[int, int]": (lambda v: isinstance(v, (tuple, list)) and len(v) == 2 and all(map(real, v)),
+                                "a [low, high] pair of whole numbers"),
+        }
+        for field in dataclasses.fields(self):
+            ok, want = kinds[field.type]
+            value = getattr(self, field.name)
+            if not ok(value):
+                raise ValueError(f"task config {field.name}={value!r}: expected {want}, got {type(value).__name__}")
 
     @property
     def control_dt_s(self) -> float:
@@ -272,7 +298,9 @@ def make_task_config(**overrides) -> TaskConfig:
     if unknown:
         raise ValueError(f"unknown task option(s) {sorted(unknown)}; allowed: {sorted(allowed)}")
     for key in RANGE_FIELDS:
-        if key in overrides:
+        pair = overrides.get(key)
+        if isinstance(pair, (tuple, list)) and len(pair) == 2 and all(
+                isinstance(v, numbers.Real) and not isinstance(v, bool) for v in pair):  # else TaskConfig names it
             cast = int if key == "latency_steps_range" and all(float(v).is_integer() for v in overrides[key]) else float
             overrides[key] = tuple(cast(v) for v in overrides[key])
     return TaskConfig(**overrides)
