@@ -10,6 +10,7 @@ import pathlib
 import sys
 import warnings
 
+import bottlefarm
 from bottlefarm.common.errors import UserError, check_at_least, debug_enabled, format_error
 
 
@@ -251,15 +252,6 @@ def _task_sets(sets: list[str]) -> dict:
     return parse_sets(sets, "set")
 
 
-def _version() -> str:
-    from importlib import metadata
-
-    try:
-        return metadata.version("bottlefarm")
-    except metadata.PackageNotFoundError:  # a source tree on PYTHONPATH, not installed
-        return "(not installed)"
-
-
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="bottlefarm",
@@ -269,7 +261,7 @@ def build_parser() -> argparse.ArgumentParser:
                "`bottlefarm --debug <command> ...` (or BOTTLEFARM_DEBUG=1) shows its traceback.",
     )
     p.add_argument("--debug", action="store_true", help="show the traceback of a refused input")
-    p.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
+    p.add_argument("--version", action="version", version=f"%(prog)s {bottlefarm.__version__}")
     sub = p.add_subparsers(dest="command", required=True)
 
     q = sub.add_parser("quickstart", help="the whole chain: train, Fig. 10, compare, deploy, pipeline, Fig. 11")

@@ -47,16 +47,22 @@ def host_compiler_options(short_run: bool = False) -> dict | None:
     return dict(SHORT_RUN_COMPILER_OPTIONS if short_run else HOST_COMPILER_OPTIONS)
 
 
+_warned = False
+
+
 def prepare_jax() -> bool:
     """Set the flags above unless JAX is already imported (then warn if the CPU flag is
     missing: it can no longer take effect). Returns True when the flags are in effect."""
     default_mujoco_gl()
     flags = os.environ.get("XLA_FLAGS", "")
     has_flag = "xla_cpu_enable_concurrency_optimized_scheduler" in flags
+    global _warned
     if "jax" in sys.modules:
-        if not has_flag:
-            warnings.warn(f"JAX was imported before mjx_env.xla.prepare_jax(): vmapped MJX on the "
-                          f"CPU may hang; export XLA_FLAGS={CPU_SCHEDULER_FLAG}", stacklevel=2)
+        if not has_flag and not _warned:  # once per process, not at every entry point
+            _warned = True
+            warnings.warn(f"JAX was imported before bottlefarm (mjx_env.xla.prepare_jax): vmapped MJX on the "
+                          f"CPU may hang; import bottlefarm's modules before jax, or export "
+                          f"XLA_FLAGS={CPU_SCHEDULER_FLAG}", stacklevel=2)
         return has_flag
     if not has_flag:
         os.environ["XLA_FLAGS"] = f"{flags} {CPU_SCHEDULER_FLAG}".strip()

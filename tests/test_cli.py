@@ -87,13 +87,19 @@ def test_cpu_device_limit_splits_only_sweeps_without_physics():
 
 
 def test_prepare_jax_after_jax_warns_when_the_flag_is_missing(monkeypatch):
+    import warnings
+
     import pytest
 
-    from bottlefarm.mjx_env.xla import prepare_jax
+    from bottlefarm.mjx_env import xla
 
     monkeypatch.delenv("XLA_FLAGS", raising=False)
+    monkeypatch.setattr(xla, "_warned", False)
     with pytest.warns(UserWarning, match="imported before"):
-        assert prepare_jax() is False  # jax is already imported in the test process
+        assert xla.prepare_jax() is False  # jax is already imported in the test process
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert xla.prepare_jax() is False  # said once per process
 
 
 def test_prepare_jax_picks_egl_only_where_libegl_is_found(monkeypatch):
@@ -151,9 +157,15 @@ def test_quickstart_refuses_a_folder_that_holds_no_finished_sweep(tmp_path, caps
 
 
 def test_version(capsys):
+    import pathlib
+
+    import bottlefarm
+
     with pytest.raises(SystemExit) as e:
         cli.main(["--version"])
-    assert e.value.code == 0 and capsys.readouterr().out.startswith("bottlefarm ")
+    assert e.value.code == 0 and capsys.readouterr().out.strip() == f"bottlefarm {bottlefarm.__version__}"
+    pyproject = (pathlib.Path(__file__).resolve().parents[1] / "pyproject.toml").read_text()
+    assert f'\nversion = "{bottlefarm.__version__}"\n' in pyproject  # the package says what pip installed
 
 
 def test_parse_sets_reads_yaml_values_and_names_the_option():
