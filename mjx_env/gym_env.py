@@ -77,6 +77,9 @@ class UnscrewGymEnv(gym.Env):
         }
 
     def step(self, action):
+        if np.shape(action) != self.action_space.shape:
+            raise ValueError(f"action of shape {np.shape(action)}: the task takes {T.ACTION_SIZE} values "
+                             f"(the left and right grippers' angle increments, each in [-1, 1])")
         out = self.sim.step(action)
         terminated = out["success"]
         truncated = out["truncated"] and not terminated

@@ -420,3 +420,21 @@ def test_debug_after_the_subcommand_shows_the_traceback(tmp_path):
     for argv in (["--debug", "train", "--config", bad], ["train", "--config", bad, "--debug"]):
         with pytest.raises(SweepConfigError, match="never tabs"):
             cli.main(argv)
+
+
+def test_python_api_refusals_name_the_argument():
+    """Library callers get the same named errors: a task option of the wrong type, the twin's
+    action of the wrong shape, `load_sweep`'s sets as one string."""
+    from bottlefarm import mjx_env
+    from bottlefarm.train.sweep import SweepConfigError
+
+    with pytest.raises(ValueError, match=r"n_substeps=2\.5: expected a whole number"):
+        mjx_env.make_gym("unscrew", n_substeps=2.5)
+    with pytest.raises(ValueError, match=r"friction_range_nm=0\.3: expected a \[low, high\] pair"):
+        mjx_env.make("unscrew", friction_range_nm=0.3)
+    env = mjx_env.make_gym("unscrew")
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=r"action of shape \(3,\): the task takes 2 values"):
+        env.step(np.zeros(3))
+    with pytest.raises(SweepConfigError, match=r"expected a list of 'key=value' strings"):
+        sweep.load_sweep(QUICK, "n_runs=2")

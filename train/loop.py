@@ -149,10 +149,16 @@ def _check_process_count(status: dict[str, Any], path: pathlib.Path) -> None:
     want = (status.get("processes", 1), status.get("devices"))
     have = (jax.process_count(), jax.device_count())
     if want[0] != have[0] or want[1] not in (None, have[1]):
+        def count(n, what):
+            if n is None:  # a status.json written before devices were recorded
+                return f"an unrecorded number of {what}s"
+            return f"{n} {what}" + ("" if n == 1 else "es" if what == "process" else "s")
+
         raise ResumeError(
-            f"--resume: {path} was trained by {want[0]} processes with {want[1]} devices, this is "
-            f"{have[0]} processes with {have[1]}; resume with the same: start {want[0]} processes "
-            f"with JAX_NUM_PROCESSES={want[0]} (see train/distributed.py) on as many devices")
+            f"--resume: {path} was trained by {count(want[0], 'process')} with {count(want[1], 'device')}, "
+            f"this is {count(have[0], 'process')} with {count(have[1], 'device')}; resume with the same: start "
+            f"{count(want[0], 'process')} with JAX_NUM_PROCESSES={want[0]} (see train/distributed.py) on as "
+            f"many devices")
 
 
 def _fresh_progress(n_runs: int) -> dict[str, np.ndarray]:

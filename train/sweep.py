@@ -389,6 +389,8 @@ def resolve_config(path: str | pathlib.Path) -> pathlib.Path:
 
 def load_sweep(path: str | pathlib.Path | None = None, sets: Sequence[str] = ()) -> SweepConfig:
     """A YAML file's overrides of the defaults (`resolve_config(path)`), then `--set key=value` overrides."""
+    if isinstance(sets, str):  # one string would be read character by character
+        raise SweepConfigError(f"sets={sets!r}: expected a list of 'key=value' strings, e.g. [{sets!r}]")
     values: dict[str, Any] = {}
     if path is not None:
         path = resolve_config(path)
