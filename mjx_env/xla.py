@@ -53,10 +53,10 @@ _warned = False
 def prepare_jax() -> bool:
     """Set the flags above unless JAX is already imported (then warn if the CPU flag is
     missing: it can no longer take effect). Returns True when the flags are in effect."""
+    global _warned
     default_mujoco_gl()
     flags = os.environ.get("XLA_FLAGS", "")
     has_flag = "xla_cpu_enable_concurrency_optimized_scheduler" in flags
-    global _warned
     if "jax" in sys.modules:
         if not has_flag and not _warned:  # once per process, not at every entry point
             _warned = True
