@@ -21,6 +21,9 @@ def select_run(sweep_dir: pathlib.Path, run: int | None) -> tuple[int, pathlib.P
         raise convert.CheckpointError(f"{sweep_dir} does not exist: give the results/<sweep> folder of "
                                       f"`bottlefarm train`")
     if not ck.is_dir():
+        if (pathlib.Path(sweep_dir) / "brax_status.json").is_file():
+            raise convert.CheckpointError(f"{sweep_dir} holds a `--trainer brax` run, which saves no checkpoints; "
+                                          f"deploy a run of the farm (`bottlefarm train` without --trainer)")
         raise convert.CheckpointError(f"{sweep_dir} has no checkpoints/ folder: is it a sweep results folder?")
     runs = sorted(p for p in ck.iterdir() if p.name.startswith("run_"))
     if not runs:

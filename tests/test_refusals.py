@@ -96,6 +96,12 @@ def _copy(trained: pathlib.Path, folder: pathlib.Path) -> pathlib.Path:
     return out
 
 
+def _brax_folder(folder: pathlib.Path) -> str:
+    """What `train --trainer brax` leaves: its status, no metrics.csv, no checkpoints."""
+    _write(folder, "brax_status.json", '{"trainer": "brax"}')
+    return str(folder)
+
+
 def _damaged(trained: pathlib.Path, folder: pathlib.Path, name: str, text: str) -> pathlib.Path:
     """A copy of the trained sweep with `name` (relative to it) overwritten by `text`."""
     out = _copy(trained, folder)
@@ -284,6 +290,10 @@ CASES = [
         (["gap", "--grid", "--policy", "none.zip", "--friction-range", "0", "1"], "--friction-range 0 1"),
     )],
     Case("plot-missing", lambda f, t: ["plot", "fig10", str(f / "none")], ("metrics.csv not found",), "plot"),
+    *[Case(f"{argv[0]}-brax-folder", lambda f, t, argv=argv: [*argv, _brax_folder(f)], (words,), argv[0])
+      for argv, words in ((["plot", "fig10"], "holds a `--trainer brax` run, which keeps no metrics.csv"),
+                          (["compare"], "holds a `--trainer brax` run"),
+                          (["deploy"], "holds a `--trainer brax` run, which saves no checkpoints"))],
     *[Case(f"{cmd}-config-{kind}", lambda f, t, cmd=cmd, text=text: [
         *cmd.split(), str(_damaged(t, f, "config.yaml", text)), "--out", str(f / "new" / "x.png")],
         (r"config\.yaml is damaged", words), cmd.split()[0], needs_sweep=True)

@@ -49,6 +49,9 @@ def load_sweep_metrics(folder: str | pathlib.Path) -> tuple[str, dict[str, np.nd
     folder = pathlib.Path(folder)
     path = folder / "metrics.csv"
     if not path.exists():
+        if (folder / "brax_status.json").is_file():
+            raise FileNotFoundError(f"{folder} holds a `--trainer brax` run, which keeps no metrics.csv "
+                                    f"(its progress is in brax_status.json); plot a farm sweep")
         raise FileNotFoundError(f"{path} not found: is {folder} a results/<sweep> folder of "
                                 f"`bottlefarm train`?")
     name = folder.name
