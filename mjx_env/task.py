@@ -201,6 +201,10 @@ class TaskConfig:
 
     def __post_init__(self):
         self._check_types()
+        for key in RANGE_FIELDS:  # (low, high) tuples of floats; whole latency steps as ints
+            lo, hi = getattr(self, key)
+            cast = int if key == "latency_steps_range" and float(lo).is_integer() and float(hi).is_integer() else float
+            object.__setattr__(self, key, (cast(lo), cast(hi)))
         checks = {
             "max_delta_rad": self.max_delta_rad > 0,
             "n_substeps": self.n_substeps >= 1,
@@ -297,12 +301,6 @@ def make_task_config(**overrides) -> TaskConfig:
     unknown = set(overrides) - allowed
     if unknown:
         raise ValueError(f"unknown task option(s) {sorted(unknown)}; allowed: {sorted(allowed)}")
-    for key in RANGE_FIELDS:
-        pair = overrides.get(key)
-        if isinstance(pair, (tuple, list)) and len(pair) == 2 and all(
-                isinstance(v, numbers.Real) and not isinstance(v, bool) for v in pair):  # else TaskConfig names it
-            cast = int if key == "latency_steps_range" and all(float(v).is_integer() for v in overrides[key]) else float
-            overrides[key] = tuple(cast(v) for v in overrides[key])
     return TaskConfig(**overrides)
 
 

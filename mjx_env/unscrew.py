@@ -165,13 +165,8 @@ class UnscrewEnv(Env):
         unknown = sorted(set(ranges) - set(T.DR_FIELDS))
         if unknown:
             raise ValueError(f"dr_params got unknown range(s) {unknown}; allowed: {list(T.DR_FIELDS)}")
-        overrides = {k: v for k, v in ranges.items() if v is not None}
-        for k, v in overrides.items():
-            if k in T.RANGE_FIELDS:
-                overrides[k] = tuple(int(x) if k == "latency_steps_range" and float(x).is_integer() else float(x)
-                                     for x in v)
-            else:
-                overrides[k] = float(v)
+        # TaskConfig checks each by name and makes the ranges (low, high) tuples of floats
+        overrides = {k: v if k in T.RANGE_FIELDS else float(v) for k, v in ranges.items() if v is not None}
         kp = overrides.get("servo_kp_scale_range", (1.0, 1.0))
         if tuple(kp) != (1.0, 1.0) and not self.servo_dr:
             raise ValueError(f"dr_params servo_kp_scale_range={kp!r}: this env was built without servo "
