@@ -277,6 +277,10 @@ class UnscrewEnv(Env):
         return self._step(state, action, batched=True)
 
     def _step(self, state: State, action: jax.Array, batched: bool) -> State:
+        per_world = jnp.shape(action)[1:] if batched else jnp.shape(action)
+        if per_world != (T.ACTION_SIZE,):  # a trace-time check: shapes are static
+            raise ValueError(f"action of shape {jnp.shape(action)}: the task takes {T.ACTION_SIZE} values per "
+                             f"world (the left and right grippers' angle increments, each in [-1, 1])")
         each = jax.vmap if batched else (lambda f: f)
         d, singular, keys = each(self._command)(state, action)
         if self.cfg.mode == "kinematic":

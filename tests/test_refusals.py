@@ -433,8 +433,11 @@ def test_debug_after_the_subcommand_shows_the_traceback(tmp_path):
 
 
 def test_python_api_refusals_name_the_argument():
-    """Library callers get the same named errors: a task option of the wrong type, the twin's
-    action of the wrong shape, `load_sweep`'s sets as one string."""
+    """Library callers get the same named errors: a task option of the wrong type, an action of the
+    wrong shape (twin and MJX env), `load_sweep`'s sets as one string."""
+    import jax
+    import jax.numpy as jnp
+
     from bottlefarm import mjx_env
     from bottlefarm.train.sweep import SweepConfigError
 
@@ -446,5 +449,9 @@ def test_python_api_refusals_name_the_argument():
     env.reset(seed=0)
     with pytest.raises(ValueError, match=r"action of shape \(3,\): the task takes 2 values"):
         env.step(np.zeros(3))
+    mjx = mjx_env.make("unscrew")
+    state = mjx.reset(jax.random.PRNGKey(0))
+    with pytest.raises(ValueError, match=r"action of shape \(3,\): the task takes 2 values per world"):
+        mjx.step(state, jnp.zeros(3))
     with pytest.raises(SweepConfigError, match=r"expected a list of 'key=value' strings"):
         sweep.load_sweep(QUICK, "n_runs=2")
