@@ -16,12 +16,13 @@ N_VERIFY = 10_000
 
 def select_run(sweep_dir: pathlib.Path, run: int | None) -> tuple[int, pathlib.Path]:
     """The run folder to deploy: `run`, or the non-failed run with the best final reward."""
-    ck = pathlib.Path(sweep_dir) / "checkpoints"
-    if not pathlib.Path(sweep_dir).exists():
+    sweep_dir = pathlib.Path(sweep_dir)
+    ck = sweep_dir / "checkpoints"
+    if not sweep_dir.exists():
         raise convert.CheckpointError(f"{sweep_dir} does not exist: give the results/<sweep> folder of "
                                       f"`bottlefarm train`")
     if not ck.is_dir():
-        if (pathlib.Path(sweep_dir) / "brax_status.json").is_file():
+        if (sweep_dir / "brax_status.json").is_file():
             raise convert.CheckpointError(f"{sweep_dir} holds a `--trainer brax` run, which saves no checkpoints; "
                                           f"deploy a run of the farm (`bottlefarm train` without --trainer)")
         raise convert.CheckpointError(f"{sweep_dir} has no checkpoints/ folder: is it a sweep results folder?")

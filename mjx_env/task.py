@@ -231,10 +231,9 @@ class TaskConfig:
             raise ValueError(f"task config mode={self.mode!r}; expected 'dynamic' or 'kinematic'")
         for key in ("pitch_range_m_per_rad", "friction_range_nm", "grip_torque_range_nm"):
             lo, hi = getattr(self, key)
-            if key == "friction_range_nm" and not 0 <= lo <= hi:
-                raise ValueError(f"task config {key}={(lo, hi)!r}: need 0 <= low <= high")
-            if key != "friction_range_nm" and not 0 < lo <= hi:  # a zero pitch or grip bound holds nothing
-                raise ValueError(f"task config {key}={(lo, hi)!r}: need 0 < low <= high")
+            zero_ok = key == "friction_range_nm"  # a zero pitch or grip bound holds nothing
+            if not ((0 <= lo) if zero_ok else (0 < lo)) or lo > hi:
+                raise ValueError(f"task config {key}={(lo, hi)!r}: need 0 {'<=' if zero_ok else '<'} low <= high")
         lo, hi = self.servo_kp_scale_range
         if not 0 < lo <= hi <= SERVO_KP_SCALE_MAX:
             raise ValueError(f"task config servo_kp_scale_range={(lo, hi)!r}: need "
