@@ -1,15 +1,17 @@
 # paper.yaml's study with the rest of what a real TIAGo++ does differently drawn every episode
 # too: the thread pitch (2 to 3.5 mm per turn) and cap friction (0.1 to 0.6 N*m) of paper.yaml,
-# plus the torque the right gripper's hold transmits before the cap slips in it (1.5 to 5 N*m),
-# the arm servos' stiffness (kp x 0.6 to 1.2), actuation latency (0 or 1 control step of 0.1 s),
-# Gaussian noise on the action (0.02 of its range) and on the Eq. 3 observation (0.002).
+# plus the torque the right gripper's hold transmits before the cap slips in it (0.3 to 1.5 N*m,
+# around the real pads' 1.2 N*m; below the cap's friction, in about 7 % of episodes, the cap
+# slips), the arm servos' stiffness (kp x 0.6 to 1.2), actuation latency (0 or 1 control step of
+# 0.1 s), Gaussian noise on the action (std 0.02 in action units, 0.002 rad of the 0.1 rad step)
+# and on the Eq. 3 observation (0.002, rotation entries and metres alike).
 # Same scene, physics, PPO and budget as paper.yaml and paper_nominal.yaml.
 name: paper_full_dr
 env: unscrew_thread
 env_overrides:
   pitch_range_m_per_rad: [3.1831e-4, 5.5704e-4]   # 2.0 and 3.5 mm / (2 pi rad)
   friction_range_nm: [0.1, 0.6]
-  grip_torque_range_nm: [1.5, 5.0]
+  grip_torque_range_nm: [0.3, 1.5]
   servo_kp_scale_range: [0.6, 1.2]
   latency_steps_range: [0, 1]
   action_noise_std: 0.02

@@ -16,11 +16,11 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import numbers
 
 import numpy as np
 
 from bottlefarm.assets import constants as C
+from bottlefarm.common import kinds
 
 ENV_NAMES = ("unscrew", "unscrew_thread")
 """The task's envs, one per scene (`mjx_env.make`, `mjx_env.make_gym`, sweep configs' `env`)."""
@@ -35,6 +35,9 @@ MAX_LATENCY_STEPS = 2
 past actions besides the current one."""
 SERVO_KP_SCALE_MAX = 10.0
 """Largest factor on the arm servos' kp a config may draw."""
+PITCH_MAX_M_PER_RAD = 0.01
+"""Largest thread pitch a config may draw (63 mm per turn): above any bottle thread, and far
+below a pitch typed in mm per turn instead of m per rad."""
 
 
 def observation(R_left, p_left, R_right, p_right, xp=np):
@@ -114,6 +117,19 @@ def min_singular_value(J, xp=np):
     return xp.linalg.svd(J, compute_uv=False)[..., -1]
 
 
+# The kind of each TaskConfig annotation: (test, what a user should write).
+_FIELD_KINDS = {
+    "float": (lambda v: kinds.is_number(v) and math.isfinite(v), "a finite number"),
+    "int": (kinds.is_whole, "a whole number"),
+    "bool": (lambda v: isinstance(v, (bool, np.bool_)), "true or false"),
+    "str": (lambda v: isinstance(v, str), "a string"),
+    "tuple[float, float]": (lambda v: kinds.is_pair(v) and all(map(math.isfinite, v)),
+                            "a [low, high] pair of finite numbers"),
+    # whole steps are checked with the range (a 1.0 from YAML is a whole step)
+    "tuple[int, int]": (kinds.is_pair, "a [low, high] pair of whole numbers"),
+}
+
+
 @dataclasses.dataclass(frozen=True)
 class TaskConfig:
     """Shared task parameters (the env's overrides are these fields)."""
@@ -177,8 +193,11 @@ class TaskConfig:
     """Thread pitch drawn per episode (Eq. 1's p); PCO 1881 is 2.7 mm/turn."""
     friction_range_nm: tuple[float, float] = (0.3, 0.3)
     """Cap hinge friction torque drawn per episode (N*m). For scale: 28 mm closures are applied
-    at 1.4-2.4 N*m by hand, and their removal torque is roughly 40-80 % of that (the industry
-    figure for 28 mm closures), about 0.6-1.9 N*m."""
+    at 12-21 in-lb (1.4-2.4 N*m) by hand and their immediate removal torque is about 40-80 % of
+    that, 0.6-1.9 N*m (TricorBraun, "Torque Guidelines",
+    https://www.tricorbraun.com/who-we-are/tricorbraun-university/torque-guidelines/; Burch
+    Bottle's torque guide, https://www.burchbottle.com/torque-guide, gives 40-60 %). The default
+    0.3 N*m is the paper's "not excessively tightened" cap, below those removal torques."""
     grip_torque_range_nm: tuple[float, float] = (C.NOMINAL_GRIP_TORQUE_NM, C.NOMINAL_GRIP_TORQUE_NM)
     """Torque the right gripper's hold on the cap transmits before the cap slips in it, drawn
     per episode (N*m; the grip hinge's frictionloss, `assets.scenes`). The default holds at any
@@ -205,28 +224,29 @@ class TaskConfig:
             lo, hi = getattr(self, key)
             cast = int if key == "latency_steps_range" and float(lo).is_integer() and float(hi).is_integer() else float
             object.__setattr__(self, key, (cast(lo), cast(hi)))
-        checks = {
-            "max_delta_rad": self.max_delta_rad > 0,
-            "n_substeps": self.n_substeps >= 1,
-            "timestep_s": self.timestep_s > 0,
-            "solver_iterations": self.solver_iterations >= 1,
-            "solver_ls_iterations": self.solver_ls_iterations >= 1,
-            "mjx_solver_iterations": self.mjx_solver_iterations >= 1,
-            "mjx_ls_iterations": self.mjx_ls_iterations >= 1,
-            "mjx_solver_tolerance": 0 <= self.mjx_solver_tolerance < 1,
-            "max_episode_steps": self.max_episode_steps >= 1,
-            "success_tol_rad": self.success_tol_rad > 0,
-            "ik_iters": self.ik_iters >= 1,
-            "ik_damping": self.ik_damping > 0,
-            "singular_threshold": self.singular_threshold >= 0,
-            "init_jitter_rad": self.init_jitter_rad >= 0,
-            "obs_noise": self.obs_noise >= 0,
-            "ft_noise_n": self.ft_noise_n >= 0,
-            "action_noise_std": self.action_noise_std >= 0,
+        checks = {  # field: (holds, where it must lie)
+            "max_delta_rad": (self.max_delta_rad > 0, "> 0"),
+            "n_substeps": (self.n_substeps >= 1, ">= 1"),
+            "timestep_s": (self.timestep_s > 0, "> 0"),
+            "solver_iterations": (self.solver_iterations >= 1, ">= 1"),
+            "solver_ls_iterations": (self.solver_ls_iterations >= 1, ">= 1"),
+            "mjx_solver_iterations": (self.mjx_solver_iterations >= 1, ">= 1"),
+            "mjx_ls_iterations": (self.mjx_ls_iterations >= 1, ">= 1"),
+            "mjx_solver_tolerance": (0 <= self.mjx_solver_tolerance < 1, "in [0, 1)"),
+            "max_episode_steps": (self.max_episode_steps >= 1, ">= 1"),
+            "success_tol_rad": (self.success_tol_rad > 0, "> 0"),
+            "ik_iters": (self.ik_iters >= 1, ">= 1"),
+            "ik_damping": (self.ik_damping > 0, "> 0"),
+            "singular_threshold": (self.singular_threshold >= 0, ">= 0"),
+            "init_jitter_rad": (self.init_jitter_rad >= 0, ">= 0"),
+            "obs_noise": (self.obs_noise >= 0, ">= 0"),
+            "ft_noise_n": (self.ft_noise_n >= 0, ">= 0"),
+            "action_noise_std": (self.action_noise_std >= 0, ">= 0"),
+            "release_angle_rad": (0 < self.release_angle_rad <= 2 * math.pi, "in (0, 2 pi]"),
         }
-        for key, ok in checks.items():
+        for key, (ok, where) in checks.items():
             if not ok:
-                raise ValueError(f"task config {key}={getattr(self, key)!r} is out of range")
+                raise ValueError(f"task config {key}={getattr(self, key)!r}: must be {where}")
         if self.mode not in ("dynamic", "kinematic"):
             raise ValueError(f"task config mode={self.mode!r}; expected 'dynamic' or 'kinematic'")
         for key in ("pitch_range_m_per_rad", "friction_range_nm", "grip_torque_range_nm"):
@@ -234,6 +254,13 @@ class TaskConfig:
             zero_ok = key == "friction_range_nm"  # a zero pitch or grip bound holds nothing
             if not ((0 <= lo) if zero_ok else (0 < lo)) or lo > hi:
                 raise ValueError(f"task config {key}={(lo, hi)!r}: need 0 {'<=' if zero_ok else '<'} low <= high")
+        if self.k_f_m_per_n >= 0:  # a positive gain pushes the gripper into the cap: the loop runs away
+            raise ValueError(f"task config k_f_m_per_n={self.k_f_m_per_n!r}: need a negative gain (m/N); "
+                             f"set force_control: false to turn the Eq. 2 force loop off")
+        if self.pitch_range_m_per_rad[1] > PITCH_MAX_M_PER_RAD:
+            raise ValueError(f"task config pitch_range_m_per_rad={self.pitch_range_m_per_rad!r}: the pitch is "
+                             f"in m per rad, at most {PITCH_MAX_M_PER_RAD}; 2.7 mm per turn is "
+                             f"0.0027 / (2 pi) = {0.0027 / (2 * math.pi):.4g}")
         lo, hi = self.servo_kp_scale_range
         if not 0 < lo <= hi <= SERVO_KP_SCALE_MAX:
             raise ValueError(f"task config servo_kp_scale_range={(lo, hi)!r}: need "
@@ -244,26 +271,13 @@ class TaskConfig:
                              f"steps 0 <= low <= high <= {MAX_LATENCY_STEPS}")
 
     def _check_types(self) -> None:
-        """Each field of its annotated kind (a NumPy scalar counts as its Python kind), so that a
-        wrong type is refused here by name, not later inside a step as a Python TypeError."""
-        def real(v):
-            return isinstance(v, numbers.Real) and not isinstance(v, bool)
-
-        kinds = {
-            "float": (real, "a number"),
-            "int": (lambda v: isinstance(v, numbers.Integral) and not isinstance(v, bool), "a whole number"),
-            "bool": (lambda v: isinstance(v, (bool, np.bool_)), "true or false"),
-            "str": (lambda v: isinstance(v, str), "a string"),
-            "tuple[float, float]": (lambda v: isinstance(v, (tuple, list)) and len(v) == 2 and all(map(real, v)),
-                                    "a [low, high] pair of numbers"),
-            "tuple[int, int]": (lambda v: isinstance(v, (tuple, list)) and len(v) == 2 and all(map(real, v)),
-                                "a [low, high] pair of whole numbers"),
-        }
+        """Each field of its annotated kind, so that a wrong type is refused here by name, not
+        later inside a step as a Python TypeError."""
         for field in dataclasses.fields(self):
-            ok, want = kinds[field.type]
+            ok, want = _FIELD_KINDS[field.type]
             value = getattr(self, field.name)
             if not ok(value):
-                raise ValueError(f"task config {field.name}={value!r}: expected {want}, got {type(value).__name__}")
+                raise ValueError(f"task config {field.name}: {kinds.mismatch(want, value)}")
 
     @property
     def control_dt_s(self) -> float:

@@ -158,24 +158,35 @@ def _train(*sets: str) -> Callable:
 CONFIG_ROWS = [
     (["n_run=3"], r"unknown sweep config key.*n_run.*allowed keys.*n_runs"),
     (["ppo.lr=0.1"], r"'ppo'.*unknown PPOConfig key.*lr.*learning_rate"),
-    (["n_runs=four"], r"'n_runs': expected int, got str"),
-    (["total_timesteps=1e5"], r"'total_timesteps': expected int, got float"),
+    (["n_runs=four"], r"'n_runs': expected a whole number, got str 'four'$"),
+    (["total_timesteps=1e5"],
+     r"'total_timesteps': expected a whole number, got float 100000\.0 \(write 100000\)"),
     (["n_runs=0"], r"'n_runs': must be >= 1"),
     (["ppo.batch_size=100"], r"'ppo'.*batch_size.*must divide"),
     (["ppo.gamma=1.5"], r"'ppo'.*gamma must be in \[0, 1\]"),
     (["ppo.learning_rate=.inf"], r"'ppo'.*learning_rate must be a finite number, got inf"),
     (["ppo.ent_coef=.nan"], r"'ppo'.*ent_coef must be a finite number"),
-    (["ppo.ent_coef=nan"], r"'ppo'.*ent_coef must be float, got str 'nan' \(YAML read 'nan' as text.*\.nan"),
+    (["ppo.ent_coef=nan"],
+     r"'ppo': PPOConfig\.ent_coef: expected a number, got str 'nan' \(YAML read 'nan' as text.*\.nan"),
     (["learning_rates=[1.0e-3, .inf]", "n_runs=2"], r"'learning_rates': values must be finite"),
     (["total_timesteps=100"], r"'total_timesteps': 100 is less than one PPO update.*= 512.*total_timesteps >= 512"),
     (["env=bottle"], r"'env': got 'bottle'; allowed: \['unscrew', 'unscrew_thread'\]"),
     (["env=unscrew_thread"], r"'env_overrides.mode'.*kinematic"),
     (["env_overrides.pitch=0.1"], r"'env_overrides'.*unknown task option.*pitch_range_m_per_rad"),
     (["env_overrides.friction_range_nm=[0.5, 0.1]"], r"friction_range_nm.*low <= high"),
-    (["env_overrides.n_substeps=2.5"], r"n_substeps=2\.5: expected a whole number, got float"),
-    (["env_overrides.friction_range_nm=0.3"], r"friction_range_nm=0\.3: expected a \[low, high\] pair of numbers"),
-    (["env_overrides.max_delta_rad=abc"], r"max_delta_rad='abc': expected a number, got str"),
+    (["env_overrides.n_substeps=2.5"], r"task config n_substeps: expected a whole number, got float 2\.5"),
+    (["env_overrides.friction_range_nm=0.3"],
+     r"friction_range_nm: expected a \[low, high\] pair of finite numbers, got float 0\.3"),
+    (["env_overrides.max_delta_rad=abc"], r"max_delta_rad: expected a finite number, got str 'abc'$"),
     (["env_overrides.grip_torque_range_nm=[0, 1]"], r"grip_torque_range_nm=\(0\.0, 1\.0\): need 0 < low"),
+    (["env_overrides.friction_range_nm=[0.1, .inf]"],
+     r"friction_range_nm: expected a \[low, high\] pair of finite numbers, got list \[0\.1, inf\]"),
+    (["env_overrides.action_noise_std=.inf"], r"action_noise_std: expected a finite number, got float inf"),
+    (["env_overrides.k_f_m_per_n=5.0e-4"], r"k_f_m_per_n=0\.0005: need a negative gain.*force_control: false"),
+    (["env_overrides.release_angle_rad=-1"], r"release_angle_rad=-1: must be in \(0, 2 pi\]"),
+    (["env_overrides.max_delta_rad=0"], r"max_delta_rad=0: must be > 0"),
+    (["env_overrides.pitch_range_m_per_rad=[2.0, 3.5]"],
+     r"pitch_range_m_per_rad=\(2\.0, 3\.5\): the pitch is in m per rad, at most 0\.01; 2\.7 mm per turn is"),
     (["learning_rates=[1.0e-3]"], r"'learning_rates': needs one value per run \(n_runs=8\)"),
     (["ent_coefs=[0, 0, 0, 0, 0, 0, 0, -1]"], r"'ent_coefs': values must be >= 0"),
     (["pitch_ranges_m_per_rad=[[3.0e-4, 4.0e-4]]"],
@@ -187,7 +198,10 @@ CONFIG_ROWS = [
      r"'friction_ranges_nm': run 0: expected a \[low, high\] pair, got 0.1"),
     (["n_runs=1", "pitch_ranges_m_per_rad=[[3e-4, four]]"],
      r"'pitch_ranges_m_per_rad': run 0: expected finite numbers, got \[0.0003, 'four'\]"),
-    (["friction_ranges_nm=0.3"], r"'friction_ranges_nm': expected tuple or NoneType, got float"),
+    (["friction_ranges_nm=0.3"],
+     r"'friction_ranges_nm': expected a list of \[low, high\] pairs, one per run, or null, got float 0\.3"),
+    (["ppo.hidden_sizes=64"], r"PPOConfig\.hidden_sizes: expected a list of whole numbers, got int 64"),
+    (["n_runs=true"], r"'n_runs': expected a whole number, got bool True"),
     (["name=a/b"], r"'name'"),
     (["chunk_updates"], r"--set expects key=value"),
     (["n_runs=[1"], r"--set n_runs=\[1: not valid YAML at line 1"),
@@ -441,9 +455,9 @@ def test_python_api_refusals_name_the_argument():
     from bottlefarm import mjx_env
     from bottlefarm.train.sweep import SweepConfigError
 
-    with pytest.raises(ValueError, match=r"n_substeps=2\.5: expected a whole number"):
+    with pytest.raises(ValueError, match=r"n_substeps: expected a whole number, got float 2\.5"):
         mjx_env.make_gym("unscrew", n_substeps=2.5)
-    with pytest.raises(ValueError, match=r"friction_range_nm=0\.3: expected a \[low, high\] pair"):
+    with pytest.raises(ValueError, match=r"friction_range_nm: expected a \[low, high\] pair"):
         mjx_env.make("unscrew", friction_range_nm=0.3)
     env = mjx_env.make_gym("unscrew")
     env.reset(seed=0)

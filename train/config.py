@@ -15,6 +15,8 @@ import flax.struct
 import jax
 import jax.numpy as jnp
 
+from bottlefarm.common import kinds
+
 
 @dataclasses.dataclass(frozen=True)
 class PPOConfig:
@@ -58,6 +60,8 @@ class PPOConfig:
     """Finished episodes averaged in rollout/ep_rew_mean etc. (SB3 `stats_window_size`)."""
 
     def __post_init__(self) -> None:
+        if isinstance(self.hidden_sizes, list):
+            object.__setattr__(self, "hidden_sizes", tuple(self.hidden_sizes))
         for f in dataclasses.fields(self):
             _check_type(f.name, getattr(self, f.name), f.type)
             if f.type == "float" and not math.isfinite(getattr(self, f.name)):
@@ -106,30 +110,23 @@ class PPOConfig:
         unknown = sorted(set(overrides) - set(allowed))
         if unknown:
             raise KeyError(f"unknown PPOConfig key(s) {unknown}; allowed keys: {allowed}")
-        values = dict(overrides)
-        if isinstance(values.get("hidden_sizes"), list):
-            values["hidden_sizes"] = tuple(values["hidden_sizes"])
-        return cls(**values)
+        return cls(**overrides)
+
+
+# The kind of each PPOConfig annotation: (test, what a user should write).
+_FIELD_KINDS = {
+    "int": (kinds.is_whole, "a whole number"),
+    "float": (kinds.is_number, "a number"),
+    "bool": (lambda v: isinstance(v, bool), "true or false"),
+    "tuple[int, ...]": (lambda v: isinstance(v, (tuple, list)) and all(map(kinds.is_whole, v)),
+                        "a list of whole numbers"),
+}
 
 
 def _check_type(name: str, value: Any, annotation: str) -> None:
-    ok = {
-        "int": isinstance(value, int) and not isinstance(value, bool),
-        "float": isinstance(value, (int, float)) and not isinstance(value, bool),
-        "bool": isinstance(value, bool),
-        "tuple[int, ...]": isinstance(value, tuple)
-        and all(isinstance(v, int) and not isinstance(v, bool) for v in value),
-    }[annotation]
-    if not ok:
-        hint = ""
-        if annotation in ("int", "float") and isinstance(value, str):
-            try:
-                float(value)
-                hint = f" (YAML read {value!r} as text: NaN and infinity are spelled .nan and .inf)"
-            except ValueError:
-                pass
-        raise TypeError(
-            f"PPOConfig.{name} must be {annotation}, got {type(value).__name__} {value!r}{hint}")
+    ok, want = _FIELD_KINDS[annotation]
+    if not ok(value):
+        raise TypeError(f"PPOConfig.{name}: {kinds.mismatch(want, value)}")
 
 
 def _divisors_near(n: int, target: int) -> list[int]:

@@ -27,6 +27,7 @@ from typing import Any
 
 import yaml
 
+from bottlefarm.common import kinds
 from bottlefarm.common.errors import UserError, describe_yaml_error
 from bottlefarm.mjx_env.task import ENV_NAMES  # the env names, without importing JAX
 from bottlefarm.train.config import PPOConfig
@@ -88,6 +89,11 @@ class SweepConfig:
     """Output folder; empty means `results/<name>`."""
 
     def __post_init__(self) -> None:
+        for name in _PER_RUN_LISTS:  # YAML's (and a Python caller's) lists as tuples
+            value = getattr(self, name)
+            if isinstance(value, list):
+                value = tuple(tuple(v) if isinstance(v, list) else v for v in value)
+                object.__setattr__(self, name, value)
         _check_sweep(self)
 
     @property
@@ -128,14 +134,30 @@ class SweepConfig:
         return out
 
 
-_SWEEP_TYPES = {
-    "name": str, "env": str, "env_overrides": Mapping, "n_runs": int, "seed": int,
-    "total_timesteps": int, "chunk_updates": int, "ppo": PPOConfig,
-    "learning_rates": (tuple, type(None)), "ent_coefs": (tuple, type(None)),
-    "pitch_ranges_m_per_rad": (tuple, type(None)), "friction_ranges_nm": (tuple, type(None)),
-    "grip_torque_ranges_nm": (tuple, type(None)), "servo_kp_scale_ranges": (tuple, type(None)),
-    "latency_steps_ranges": (tuple, type(None)), "action_noise_stds": (tuple, type(None)),
-    "obs_noise_stds": (tuple, type(None)), "out": str,
+def _is_str(v: Any) -> bool:
+    return isinstance(v, str)
+
+
+def _or_none(ok):
+    return lambda v: v is None or ok(v)
+
+
+_PER_RUN = ", one per run, or null"
+# The kind of each SweepConfig field: (test, what a user should write). Per-run lists are
+# checked as lists here; their entries, with the messages that name the run, in `_check_sweep`.
+_SWEEP_KINDS = {
+    "name": (_is_str, "a string"), "env": (_is_str, "a string"),
+    "env_overrides": (lambda v: isinstance(v, Mapping), "a mapping of TaskConfig fields"),
+    "n_runs": (kinds.is_whole, "a whole number"), "seed": (kinds.is_whole, "a whole number"),
+    "total_timesteps": (kinds.is_whole, "a whole number"),
+    "chunk_updates": (kinds.is_whole, "a whole number"),
+    "ppo": (lambda v: isinstance(v, PPOConfig), "a PPOConfig"),
+    **{name: (_or_none(lambda v: isinstance(v, tuple)), "a list of numbers" + _PER_RUN)
+       for name in ("learning_rates", "ent_coefs", "action_noise_stds", "obs_noise_stds")},
+    **{name: (_or_none(lambda v: isinstance(v, tuple)), "a list of [low, high] pairs" + _PER_RUN)
+       for name in ("pitch_ranges_m_per_rad", "friction_ranges_nm", "grip_torque_ranges_nm",
+                    "servo_kp_scale_ranges", "latency_steps_ranges")},
+    "out": (_is_str, "a string"),
 }
 # Per-run DR keys -> the TaskConfig range each run overrides, and the smallest allowed low.
 _RUN_RANGES = {"pitch_ranges_m_per_rad": ("pitch_range_m_per_rad", "> 0"),
@@ -146,6 +168,7 @@ _RUN_RANGES = {"pitch_ranges_m_per_rad": ("pitch_range_m_per_rad", "> 0"),
 # Per-run noise keys -> the TaskConfig std each run overrides (one value per run, >= 0).
 _RUN_VALUES = {"action_noise_stds": "action_noise_std", "obs_noise_stds": "obs_noise"}
 RUN_RANGE_KEYS = (*_RUN_RANGES, *_RUN_VALUES)  # the sweep keys that give runs their own DR
+_PER_RUN_LISTS = ("learning_rates", "ent_coefs", *RUN_RANGE_KEYS)
 
 
 def _plain(value: Any) -> Any:
@@ -161,11 +184,9 @@ def _fail(key: str, message: str) -> None:
 
 
 def _check_sweep(cfg: SweepConfig) -> None:
-    for name, types in _SWEEP_TYPES.items():
-        value = getattr(cfg, name)
-        if not isinstance(value, types) or (isinstance(value, bool) and types is int):
-            want = " or ".join(t.__name__ for t in (types if isinstance(types, tuple) else (types,)))
-            _fail(name, f"expected {want}, got {type(value).__name__} {value!r}")
+    for name, (ok, want) in _SWEEP_KINDS.items():
+        if not ok(getattr(cfg, name)):
+            _fail(name, kinds.mismatch(want, getattr(cfg, name)))
     if not cfg.name or "/" in cfg.name:
         _fail("name", f"expected a non-empty folder name without '/', got {cfg.name!r}")
     if cfg.env not in ENV_NAMES:
@@ -193,7 +214,7 @@ def _check_sweep(cfg: SweepConfig) -> None:
         if len(values) != cfg.n_runs:
             _fail(name, f"needs one value per run (n_runs={cfg.n_runs}), got {len(values)}")
         for v in values:
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            if not _is_number(v):
                 _fail(name, f"values must be finite floats, got {v!r}")
             if (name == "learning_rates" and v <= 0) or (name == "ent_coefs" and v < 0):
                 _fail(name, f"values must be {'> 0' if name == 'learning_rates' else '>= 0'}, "
@@ -217,7 +238,8 @@ def _check_run_values(cfg: SweepConfig, name: str) -> None:
 
 
 def _is_number(v: Any) -> bool:
-    return not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v)
+    """A finite number."""
+    return kinds.is_number(v) and math.isfinite(v)
 
 
 def _check_run_ranges(cfg: SweepConfig, name: str) -> None:
@@ -322,15 +344,6 @@ def from_dict(values: Mapping[str, Any]) -> SweepConfig:
             raise SweepConfigError(f"sweep config key 'ppo': {e.args[0]}") from None
         except (TypeError, ValueError) as e:
             raise SweepConfigError(f"sweep config key 'ppo': {e}") from None
-    for name in ("learning_rates", "ent_coefs"):
-        if isinstance(values.get(name), list):
-            values[name] = tuple(values[name])
-    for name in _RUN_RANGES:
-        if isinstance(values.get(name), list):
-            values[name] = tuple(tuple(v) if isinstance(v, list) else v for v in values[name])
-    for name in _RUN_VALUES:
-        if isinstance(values.get(name), list):
-            values[name] = tuple(values[name])
     if values.get("env_overrides") is None:
         values.pop("env_overrides", None)
     return SweepConfig(**values)
