@@ -72,7 +72,7 @@ def _train(args: argparse.Namespace) -> int:
         print(format_error("train", e), file=sys.stderr, flush=True)
         sys.stdout.flush()
         os._exit(2)
-    if status:  # every process trains; process 0 reports
+    if status and distributed.process_index() == 0:  # every process trains; process 0 reports
         print(json.dumps(status, indent=2))
     return 1 if len(status.get("failed_runs", [])) == cfg.n_runs else 0
 

@@ -201,8 +201,34 @@ def test_settings_and_cluster_detection():
     env = {"JAX_COORDINATOR_ADDRESS": "10.0.0.1:1234", "JAX_NUM_PROCESSES": "4", "JAX_PROCESS_ID": "3"}
     assert distributed.settings_from_env(env) == {
         "coordinator_address": "10.0.0.1:1234", "num_processes": 4, "process_id": 3}
-    assert distributed.cluster_detected({"SLURM_NTASKS": "2"})
-    assert not distributed.cluster_detected({"SLURM_NTASKS": "1"})
-    assert distributed.cluster_detected({"OMPI_COMM_WORLD_SIZE": "8"})
+    step = {"SLURM_JOB_ID": "77", "SLURM_STEP_NODELIST": "node[001-002]", "SLURM_NTASKS": "2",
+            "SLURM_PROCID": "1", "SLURM_LOCALID": "0"}  # what srun sets in each task
+    assert distributed.cluster_detected(step)
+    assert not distributed.cluster_detected({**step, "SLURM_NTASKS": "1"})
+    # An salloc shell or sbatch script outside srun: no step, one process.
+    assert not distributed.cluster_detected({"SLURM_JOB_ID": "77", "SLURM_NTASKS": "2"})
+    mpi = {"OMPI_MCA_orte_hnp_uri": "1234.0;tcp://10.0.0.1:5000", "OMPI_COMM_WORLD_SIZE": "8",
+           "OMPI_COMM_WORLD_RANK": "3"}
+    assert distributed.cluster_detected(mpi)
+    assert not distributed.cluster_detected({"OMPI_COMM_WORLD_SIZE": "8"})  # no launcher URI (Open MPI 5)
     assert not distributed.cluster_detected({})
     assert distributed.initialize({}) == 1  # one process: JAX's runtime is not started
+    assert distributed.initialization_timeout_s({}) == distributed.INIT_TIMEOUT_S
+    assert distributed.initialization_timeout_s({"BOTTLEFARM_INIT_TIMEOUT_S": "60"}) == 60
+    with pytest.raises(distributed.DistributedError, match=r"BOTTLEFARM_INIT_TIMEOUT_S='1m'.*seconds >= 1"):
+        distributed.initialization_timeout_s({"BOTTLEFARM_INIT_TIMEOUT_S": "1m"})
+
+
+@pytest.mark.slow
+def test_processes_given_different_sweeps_are_refused(tmp_path):
+    """Another --set on one process would train its shard of runs with another config into
+    process 0's folder: every process refuses, before any compile, naming the one that differs."""
+    port = _port()
+    args = ["--set", "total_timesteps=4096", "--out", "results/s"]
+    p0 = _train(tmp_path / "p0", args, tmp_path / "cache", (port, 2, 0))
+    p1 = _train(tmp_path / "p1", [*args, "--set", "seed=1"], tmp_path / "cache", (port, 2, 1))
+    for rc, out, err in _finish([p0, p1], timeout=300):
+        assert rc == 2, err[-3000:]
+        assert "process 1 got another sweep than process 0" in err, err[-3000:]
+        assert "joining the sweep's processes at 127.0.0.1" in err and "updates_done" not in out
+    assert not (tmp_path / "p0/results/s").exists()

@@ -16,7 +16,10 @@ declares a silent process dead after `HEARTBEAT_TIMEOUT_S`. `PeerLostError` name
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
+import sys
 from collections.abc import Mapping
 
 from bottlefarm.common.errors import UserError
@@ -26,6 +29,8 @@ HEARTBEAT_TIMEOUT_S = 30
 """A process silent this long is declared dead by the coordinator (JAX's default is 100 s)."""
 SHUTDOWN_TIMEOUT_S = 30
 """How long a finishing process waits for the others at JAX's shutdown barrier."""
+INIT_TIMEOUT_S = 300
+"""How long a starting process waits for the others to join (JAX's default)."""
 
 
 class DistributedError(UserError, RuntimeError):
@@ -63,14 +68,31 @@ def settings_from_env(environ: Mapping[str, str] = os.environ) -> dict | None:
     return {"coordinator_address": address, "num_processes": n, "process_id": i}
 
 
+# What `jax.distributed` reads to configure itself (jax/_src/clusters): a SLURM step (`srun`)
+# sets all of these, an `salloc` shell or `sbatch` script outside `srun` not the step's node list;
+# Open MPI up to 4 sets the launcher's URI (Open MPI 5 does not: set the JAX_* variables there).
+_SLURM_STEP = ("SLURM_JOB_ID", "SLURM_STEP_NODELIST", "SLURM_NTASKS", "SLURM_PROCID", "SLURM_LOCALID")
+_OMPI_JOB = ("OMPI_MCA_orte_hnp_uri", "OMPI_COMM_WORLD_SIZE", "OMPI_COMM_WORLD_RANK")
+
+
 def cluster_detected(environ: Mapping[str, str] = os.environ) -> bool:
-    """A SLURM step or Open MPI job of more than one task, which `jax.distributed` configures
-    by itself."""
-    for key in ("SLURM_STEP_NUM_TASKS", "SLURM_NTASKS", "OMPI_COMM_WORLD_SIZE"):
-        value = environ.get(key, "")
-        if value.isdigit():
-            return int(value) > 1
+    """A SLURM step or Open MPI job of more than one task that `jax.distributed` configures by
+    itself (every variable it reads is set)."""
+    for keys, count in ((_SLURM_STEP, "SLURM_NTASKS"), (_OMPI_JOB, "OMPI_COMM_WORLD_SIZE")):
+        if all(k in environ for k in keys) and environ[count].isdigit():
+            return int(environ[count]) > 1
     return False
+
+
+def initialization_timeout_s(environ: Mapping[str, str] = os.environ) -> int:
+    """How long a process waits for the others to join (`BOTTLEFARM_INIT_TIMEOUT_S`, default
+    `INIT_TIMEOUT_S`); past it JAX ends the process with a fatal error."""
+    raw = environ.get("BOTTLEFARM_INIT_TIMEOUT_S", "").strip()
+    if not raw:
+        return INIT_TIMEOUT_S
+    if not raw.isdigit() or int(raw) < 1:
+        raise DistributedError(f"BOTTLEFARM_INIT_TIMEOUT_S={raw!r}: expected a whole number of seconds >= 1")
+    return int(raw)
 
 
 def initialize(environ: Mapping[str, str] = os.environ) -> int:
@@ -79,18 +101,58 @@ def initialize(environ: Mapping[str, str] = os.environ) -> int:
     settings = settings_from_env(environ)
     if settings is None and not cluster_detected(environ):
         return 1
+    timeout = initialization_timeout_s(environ)
     import jax
 
     # CPU devices of several processes talk through gloo (the CPU backend has no collectives
     # across processes by default); GPUs keep NCCL.
     jax.config.update("jax_cpu_collectives_implementation", "gloo")
+    where = settings["coordinator_address"] if settings else "the cluster's coordinator"
+    if settings:
+        who = f"process {settings['process_id']} of {settings['num_processes']}"
+    else:
+        who = "this process"
+    # JAX waits silently and then ends the process (a fatal error, no exception) when a peer
+    # never comes: say what it waits for first.
+    print(f"{who}: joining the sweep's processes at {where} (waits up to {timeout} s; "
+          f"BOTTLEFARM_INIT_TIMEOUT_S sets it)", file=sys.stderr, flush=True)
     try:
-        jax.distributed.initialize(**(settings or {}), heartbeat_timeout_seconds=HEARTBEAT_TIMEOUT_S,
+        jax.distributed.initialize(**(settings or {}), initialization_timeout=timeout,
+                                   heartbeat_timeout_seconds=HEARTBEAT_TIMEOUT_S,
                                    shutdown_timeout_seconds=SHUTDOWN_TIMEOUT_S)
     except (RuntimeError, ValueError) as e:  # jaxlib's XlaRuntimeError is a RuntimeError
-        where = settings["coordinator_address"] if settings else "the cluster's coordinator"
         raise DistributedError(f"could not join the other processes at {where}: {_first_line(e)}") from e
+    if settings and jax.process_count() != settings["num_processes"]:
+        raise DistributedError(f"JAX_NUM_PROCESSES={settings['num_processes']} but the coordinator at {where} "
+                               f"runs {jax.process_count()} processes: set the same JAX_NUM_PROCESSES everywhere")
     return jax.process_count()
+
+
+def check_same_sweep(config: Mapping, resume: bool) -> None:
+    """Every process was given the same sweep (config, `--resume`): a DistributedError on every
+    process naming those that differ from process 0. Without it, runs sharded on another
+    process would train another config into process 0's folder."""
+    import jax
+    import numpy as np
+    from jax.experimental import multihost_utils
+
+    text = json.dumps({"config": {k: v for k, v in config.items() if k != "out"}, "resume": resume},
+                      sort_keys=True, default=str)
+    digest = np.frombuffer(hashlib.sha256(text.encode()).digest()[:16], np.int32)
+    every = np.asarray(multihost_utils.process_allgather(digest)).reshape(jax.process_count(), -1)
+    differ = [i for i in range(len(every)) if not np.array_equal(every[i], every[0])]
+    if differ:
+        names = ", ".join(map(str, differ))
+        raise DistributedError(f"process{'es' if len(differ) > 1 else ''} {names} got another sweep than "
+                               f"process 0 (config, --set or --resume): start every process with the same "
+                               f"command and config file")
+
+
+def process_index() -> int:
+    """This process's index among the sweep's (0 on one process)."""
+    import jax
+
+    return jax.process_index()
 
 
 def lost_peer(error: BaseException) -> PeerLostError | None:

@@ -119,6 +119,10 @@ def _decide(cfg: SweepConfig, resume: bool) -> tuple[str, dict[str, Any] | None]
     or ('finished', status) for a resume of a finished sweep; raises ResumeError on every process
     when process 0 refuses the folder. Only process 0 reads or creates it."""
     verdict, status, error = "train", None, None
+    if jax.process_count() > 1:
+        from bottlefarm.train import distributed
+
+        distributed.check_same_sweep(cfg.to_dict(), resume)
     if jax.process_index() == 0:
         try:
             out = _check_out_dir(cfg, resume)
