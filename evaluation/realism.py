@@ -1,4 +1,9 @@
-"""The "real robot" stand-in of Fig. 11: imperfections that training never saw.
+"""The "real robot" stand-in of Fig. 11: imperfections of a real TIAGo++ on top of the CPU full task.
+
+The joint calibration error, the F/T bias and the contact grasps are never in training; the
+default latency (1 step) and observation noise (0.002) lie inside `configs/paper_full_dr.yaml`'s
+ranges and outside the other studies'; the servos (kp x 0.5), pitch and friction lie outside every
+study's range. `evaluation.heldout` sweeps each beyond every training range.
 
 `RealismConfig` (frozen, one docstring per field) says how large each imperfection is;
 `RealWorld(cfg, seed)` draws one episode's values (pitch, friction, joint offsets, F/T bias)
