@@ -12,6 +12,8 @@ each process steps only the runs on its own devices, and process 0 gathers what 
 A process that dies ends the others: the next collective of a sweep (the gather at every
 chunk's end) fails at once when a peer's connection closes, and JAX's coordination service
 declares a silent process dead after `HEARTBEAT_TIMEOUT_S`. `PeerLostError` names that.
+Before any compile the processes compare their sweeps (`check_same_sweep`): one started with
+another config or `--set` would otherwise train its shard of the runs differently.
 """
 
 from __future__ import annotations
