@@ -117,6 +117,10 @@ def min_singular_value(J, xp=np):
     return xp.linalg.svd(J, compute_uv=False)[..., -1]
 
 
+# TaskConfig.integrator -> MuJoCo's mjtIntegrator value (mjINT_EULER, mjINT_IMPLICITFAST; this
+# module does not import mujoco).
+_INTEGRATORS = {"euler": 0, "implicitfast": 3}
+
 # The kind of each TaskConfig annotation: (test, what a user should write).
 _FIELD_KINDS = {
     "float": (lambda v: kinds.is_number(v) and math.isfinite(v), "a finite number"),
@@ -140,6 +144,14 @@ class TaskConfig:
     """Physics steps per control step (dynamic mode)."""
     timestep_s: float = 0.004
     """Physics timestep."""
+    integrator: str = "euler"
+    """MuJoCo integrator of the task's physics, 'euler' or 'implicitfast'. Euler (joint damping
+    implicit, the servos' velocity gain explicit) holds the thread within 0.05 % of Eq. 1 at
+    4 ms, and MJX and CPU MuJoCo agree to about 1e-6 with it; at 1/120 s the arms ring under it
+    (both grippers end an opening about 5 mm low with force control off, 1 mm up at 4 ms).
+    implicitfast applies the servos' velocity gain implicitly, so the arms track alike at either
+    step, but the thread's error after 10 steps at 1.5 mm/turn and 2 N*m grows to about 0.7 %
+    at 4 ms and 8 % at 1/120 s."""
     solver_iterations: int = 100
     """Constraint solver iterations (MuJoCo's `opt.iterations`; MJX runs faster with fewer)."""
     solver_ls_iterations: int = 50
@@ -249,6 +261,8 @@ class TaskConfig:
                 raise ValueError(f"task config {key}={getattr(self, key)!r}: must be {where}")
         if self.mode not in ("dynamic", "kinematic"):
             raise ValueError(f"task config mode={self.mode!r}; expected 'dynamic' or 'kinematic'")
+        if self.integrator not in _INTEGRATORS:
+            raise ValueError(f"task config integrator={self.integrator!r}; expected one of {', '.join(_INTEGRATORS)}")
         for key in ("pitch_range_m_per_rad", "friction_range_nm", "grip_torque_range_nm"):
             lo, hi = getattr(self, key)
             zero_ok = key == "friction_range_nm"  # a zero pitch or grip bound holds nothing
@@ -295,6 +309,7 @@ class TaskConfig:
     def apply_to_model(self, model) -> None:
         """Write the physics options into a (copied) `mujoco.MjModel`."""
         model.opt.timestep = self.timestep_s
+        model.opt.integrator = _INTEGRATORS[self.integrator]
         model.opt.iterations = self.solver_iterations
         model.opt.ls_iterations = self.solver_ls_iterations
 

@@ -185,6 +185,7 @@ CONFIG_ROWS = [
     (["env_overrides.k_f_m_per_n=5.0e-4"], r"k_f_m_per_n=0\.0005: need a negative gain.*force_control: false"),
     (["env_overrides.release_angle_rad=-1"], r"release_angle_rad=-1: must be in \(0, 2 pi\]"),
     (["env_overrides.max_delta_rad=0"], r"max_delta_rad=0: must be > 0"),
+    (["env_overrides.integrator=rk4"], r"integrator='rk4'; expected one of euler, implicitfast"),
     (["env_overrides.pitch_range_m_per_rad=[2.0, 3.5]"],
      r"pitch_range_m_per_rad=\(2\.0, 3\.5\): the pitch is in m per rad, at most 0\.01; 2\.7 mm per turn is"),
     (["learning_rates=[1.0e-3]"], r"'learning_rates': needs one value per run \(n_runs=8\)"),
