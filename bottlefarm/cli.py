@@ -47,8 +47,9 @@ def _train(args: argparse.Namespace) -> int:
 
     processes = distributed.initialize()
     if processes > 1 and args.trainer == "brax":
-        raise UserError("--trainer brax trains on one process; unset JAX_COORDINATOR_ADDRESS, "
-                        "JAX_NUM_PROCESSES and JAX_PROCESS_ID (or use the farm)")
+        raise UserError(f"--trainer brax trains on one process, this is one of {processes}; start it alone "
+                        f"(without JAX_COORDINATOR_ADDRESS, JAX_NUM_PROCESSES and JAX_PROCESS_ID, outside "
+                        f"srun or mpirun), or use the farm")
     if processes == 1 and args.trainer == "farm":
         from bottlefarm.mjx_env.xla import split_host_cpu
         from bottlefarm.train.sweep import cpu_device_limit
