@@ -1,8 +1,8 @@
 # paper.yaml's study with the rest of what a real TIAGo++ does differently drawn every episode
 # too: the thread pitch (2 to 3.5 mm per turn) and cap friction (0.1 to 0.6 N*m) of paper.yaml,
 # plus the torque the right gripper's hold transmits before the cap slips in it (0.3 to 1.5 N*m,
-# around the real pads' 1.2 N*m; below the cap's friction, in about 7 % of episodes, the cap
-# slips), the arm servos' stiffness (kp x 0.6 to 1.2), actuation latency (0 or 1 control step of
+# around the real pads' 1.2 N*m; where it is below the cap's friction the cap slips: 9 of 80
+# CPU-twin episodes of the opening action slipped more than 0.3 rad), the arm servos' stiffness (kp x 0.6 to 1.2), actuation latency (0 or 1 control step of
 # 0.1 s), Gaussian noise on the action (std 0.02 in action units, 0.002 rad of the 0.1 rad step)
 # and on the Eq. 3 observation (0.002, rotation entries and metres alike).
 # Same scene, physics, PPO and budget as paper.yaml and paper_nominal.yaml.
