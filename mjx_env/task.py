@@ -158,8 +158,9 @@ class TaskConfig:
     """Solver line-search iterations (`opt.ls_iterations`)."""
     mjx_solver_iterations: int = 3
     """Newton solver iterations in the MJX env (the CPU twin keeps `solver_iterations`): few, as a
-    vmapped batch pays for every world's iterations. They hold the thread within 1 % of Eq. 1 over
-    1.5-4.5 mm/turn and 0.05-2 N*m in any batch (tests/test_thread.py), and the twin's relative
+    vmapped batch pays for every world's iterations. At the 4 ms default step they hold the thread
+    within 1 % of Eq. 1 over 1.5-4.5 mm/turn and 0.05-2 N*m in any batch (tests/test_thread.py;
+    at the studies' 1/120 s, up to 1.8 % at 1.5 mm/turn), and the twin's relative
     angle within 1e-2 rad over 50 control steps (tests/test_twin.py)."""
     mjx_ls_iterations: int = 8
     """Line-search iterations in the MJX env (see `mjx_solver_iterations`). Each costs its full
