@@ -150,7 +150,7 @@ class TaskConfig:
     4 ms, and MJX and CPU MuJoCo agree to about 1e-6 with it; at 1/120 s the arms ring under it
     (both grippers end an opening about 5 mm low with force control off, 1 mm up at 4 ms).
     implicitfast applies the servos' velocity gain implicitly, so the arms track alike at either
-    step, but the thread's error after 10 steps at 1.5 mm/turn and 2 N*m grows to about 0.7 %
+    step, but the thread's error after 10 steps at 1.5 mm/turn and 2 N*m grows to about 0.6 %
     at 4 ms and 8 % at 1/120 s."""
     solver_iterations: int = 100
     """Constraint solver iterations (MuJoCo's `opt.iterations`; MJX runs faster with fewer)."""
@@ -195,9 +195,13 @@ class TaskConfig:
     """DLS damping lambda."""
     singular_threshold: float = 0.02
     """Refuse IK targets where the arm Jacobian's smallest singular value is below this."""
-    k_f_m_per_n: float = -5e-4
+    k_f_m_per_n: float = -2e-4
     """Eq. 2 force gain K_f (m/N). F_z is the wrist's support force (+z up), so a cap pushing
-    the gripper up lowers F_z below K_b and a negative K_f raises the gripper."""
+    the gripper up lowers F_z below K_b and a negative K_f raises the gripper. -2e-4 m/N, the
+    full task's gain (`pipeline.unscrew`): in the CPU twin at 4 ms with the opening action the
+    right gripper follows the cap's rise within 0.5 mm and F_z stays within 1 N of K_b until
+    the left wrist reaches its joint limit; at -5e-4 F_z - K_b alternates in sign and grows to
+    +-5 N within 10 steps."""
     force_control: bool = True
     """Eq. 2 Z force control of the right gripper (unscrew_thread only)."""
     release_angle_rad: float = math.pi

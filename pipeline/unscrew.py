@@ -93,11 +93,11 @@ class Realism(Protocol):
 class UnscrewConfig:
     """The unscrew stage's options (the control law's own numbers are in `task`)."""
 
-    task: T.TaskConfig = T.TaskConfig(k_f_m_per_n=-2e-4, release_angle_rad=math.pi - 0.05)
+    task: T.TaskConfig = T.TaskConfig(release_angle_rad=math.pi - 0.05)
     """Shared task definition: max_delta_rad, n_substeps, timestep_s, release_angle_rad,
     singular_threshold, and K_f. The thread lets go within the training success tolerance
     (0.05 rad) of pi: a trained policy holds the grippers at dtheta ~ pi and the cap lags them
-    by about a degree. K_f here is -2e-4 m/N, not the training env's -5e-4, chosen with
+    by about a degree. K_f is -2e-4 m/N (TaskConfig's default, also training's), chosen with
     `force_lowpass_tau_s` from the contact grasps' stiffness: the right arm's servo, cap,
     thread, bottle and left arm make a closed chain of about k = 5 kN/m from the commanded
     height to the wrist force within one control step, and z_t is the measured height, which
