@@ -73,7 +73,9 @@ def _train(args: argparse.Namespace) -> int:
         print(format_error("train", e), file=sys.stderr, flush=True)
         sys.stdout.flush()
         os._exit(2)
-    if status and distributed.process_index() == 0:  # every process trains; process 0 reports
+    from bottlefarm.train.farm import is_writer
+
+    if status and is_writer():  # every process trains; process 0 reports
         print(json.dumps(status, indent=2))
     return 1 if len(status.get("failed_runs", [])) == cfg.n_runs else 0
 

@@ -150,13 +150,6 @@ def check_same_sweep(config: Mapping, resume: bool) -> None:
                                f"command and config file")
 
 
-def process_index() -> int:
-    """This process's index among the sweep's (0 on one process)."""
-    import jax
-
-    return jax.process_index()
-
-
 def lost_peer(error: BaseException) -> PeerLostError | None:
     """The PeerLostError for a JAX runtime error that says a peer went away (a collective's
     closed connection, a heartbeat timeout), or None for any other error or on one process."""
