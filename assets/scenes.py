@@ -11,7 +11,7 @@
   hinge = slide / p, i.e. z = p * theta (Eq. 1). The hinge axis points down, so the hinge
   angle equals the relative angle theta_left - theta_right of Eq. 5. Cap friction is the
   hinge's frictionloss; an armature on the slide keeps the equality stiff against the grip's
-  pull (`_CAP_SLIDE_ARMATURE_KG`). Past the ISBT angle (pi) the env switches the equality off
+  pull and the arms' damping (`_TASK_SLIDE_ARMATURE_KG`). Past the ISBT angle (pi) the env switches the equality off
   and the cap is free to be lifted off.
 - `full_task` (CPU pipeline): bottle standing on a table in front of the robot, arms at home,
   robot meshes colliding. The cap hinge has the same stiff friction row as in `unscrew_thread`,
@@ -47,9 +47,19 @@ _CAP_MASS_KG = 0.005
 # inertia along the constraint, and the thread's row reaches the 5 g slide through 1/p (4e3 rad/m
 # at 1.5 mm/turn): on the bare slide the grip's pull makes the thread soft, and MJX's few float32
 # solver iterations stop short of z = p * theta by several % at low pitch. With 0.1 kg the thread
-# holds within 1 % (tests/test_thread.py), and the screw's dynamics stay: about the hinge the
-# armature adds 0.1 kg * p^2 (5e-8 kg m^2 at 4.5 mm/turn) to the hinge's 1e-4 kg m^2.
-_CAP_SLIDE_ARMATURE_KG = 0.1
+# holds within 1 % at 4 ms under Euler (tests/test_thread.py).
+# In the task scenes the bottle hangs from the left gripper and the right gripper holds the cap,
+# so the slide shares its kinematic tree with both arms' damped joints. MuJoCo's implicitfast
+# (the studies' integrator, `TaskConfig.integrator`) solves the constraints with the plain mass
+# matrix and then steps with the damping-corrected one, and along the slide the difference is the
+# arms' inertia coupling against the slide's own: at 1/120 s the thread drifts off Eq. 1 by up to
+# 8.8 % after 10 steps with 0.1 kg, 1.0 % with 1 kg and 0.22 % with 10 kg (CPU twin, 1.5-4.5
+# mm/turn x 0.05-2 N*m x actions 0.4 and 1; MJX 0.17 %). The screw's dynamics stay: about the
+# hinge the armature adds 10 kg * p^2 (5e-6 kg m^2 at 4.5 mm/turn) to the hinge's 1e-4 kg m^2, and
+# the trajectories at 4 ms are unchanged. The full task keeps 0.1 kg: there the pads lift the cap
+# off along the slide, and 10 kg would weigh on them as inertia.
+_TASK_SLIDE_ARMATURE_KG = 10.0
+_FULL_TASK_SLIDE_ARMATURE_KG = 0.1
 # The grip body: a small point mass (no geom) whose hinge inertia is the armature.
 _GRIP_MASS_KG = 0.001
 _GRIP_INERTIA_KG_M2 = 1e-7
@@ -93,7 +103,8 @@ def _frame_pose(model: mujoco.MjModel, qpos: np.ndarray, body: str) -> tuple[np.
     return b.xpos.copy(), b.xmat.reshape(3, 3).copy()
 
 
-def _add_bottle(parent: mujoco.MjsBody, pos, quat, collide: bool, free: bool) -> mujoco.MjsBody:
+def _add_bottle(parent: mujoco.MjsBody, pos, quat, collide: bool, free: bool,
+                slide_armature_kg: float) -> mujoco.MjsBody:
     """Bottle (frame at the body's centre, z up) with the cap on its thread; the cap hinge's
     friction row stiff (`_FRICTION_SOLIMP`), so the cap friction is dry friction in every scene."""
     h = C.BOTTLE_BODY_HEIGHT_M / 2
@@ -114,7 +125,7 @@ def _add_bottle(parent: mujoco.MjsBody, pos, quat, collide: bool, free: bool) ->
     cap = bottle.add_body(name=C.CAP, pos=[0, 0, h + 0.005 + C.CAP_HEIGHT_M / 2])
     cap.add_joint(
         name=C.CAP_SLIDE_JOINT, type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[0, 0, 1],
-        range=[-0.002, 0.05], limited=mujoco.mjtLimited.mjLIMITED_TRUE, armature=_CAP_SLIDE_ARMATURE_KG,
+        range=[-0.002, 0.05], limited=mujoco.mjtLimited.mjLIMITED_TRUE, armature=slide_armature_kg,
     )
     cap.add_joint(
         name=C.CAP_HINGE_JOINT, type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 0, -1],
@@ -200,7 +211,8 @@ def unscrew_spec(with_bottle: bool, pitch_m_per_rad: float = C.NOMINAL_PITCH_M_P
         p_r, R_r = _frame_pose(model, qpos_robot, C.GRASP_FRAME["right"])
         # Bottle axes aligned with the world, its centre at the left grasp point.
         grasp_l = spec.body(C.GRASP_FRAME["left"])
-        _add_bottle(grasp_l, pos=[0, 0, 0], quat=_quat_from_mat(R_l.T), collide=False, free=False)
+        _add_bottle(grasp_l, pos=[0, 0, 0], quat=_quat_from_mat(R_l.T), collide=False, free=False,
+                    slide_armature_kg=_TASK_SLIDE_ARMATURE_KG)
         _add_thread(spec, pitch_m_per_rad)
         _add_grip(spec)
         h = C.BOTTLE_BODY_HEIGHT_M / 2
@@ -246,7 +258,8 @@ def full_task_spec(bottle_xy: tuple[float, float] = C.FULL_TASK_BOTTLE_XY_M,
             pos=[dx * (sx / 2 - 0.03), dy * (sy / 2 - 0.03), (C.TABLE_HEIGHT_M - sz) / 2], rgba=[0.3, 0.2, 0.1, 1],
         )
     z = C.TABLE_HEIGHT_M + C.BOTTLE_BODY_HEIGHT_M / 2 + 1e-3
-    _add_bottle(spec.worldbody, pos=[bottle_xy[0], bottle_xy[1], z], quat=[1, 0, 0, 0], collide=True, free=True)
+    _add_bottle(spec.worldbody, pos=[bottle_xy[0], bottle_xy[1], z], quat=[1, 0, 0, 0], collide=True, free=True,
+                slide_armature_kg=_FULL_TASK_SLIDE_ARMATURE_KG)
     _add_thread(spec, pitch_m_per_rad)
     # The right fingertips reach 15 mm past the grasp point, i.e. to the flat top of the
     # bottle's body cylinder when the right gripper holds the cap at its centre (a real

@@ -4,7 +4,8 @@
 # 2048 samples per update from 128 envs x 16 steps, so one program steps 12,800 worlds at a time
 # (16 envs x 128 steps would step only 1,600, too few to keep a GPU busy); 49 updates = 7 chunks
 # of 7. Physics: 12 steps of 1/120 s per 0.1 s control step instead of the default 25 x 4 ms,
-# about half the cost per control step.
+# about half the cost per control step, with MuJoCo's implicitfast integrator (under Euler the
+# arms' servos ring at that step: their joints switch between the effort limits every substep).
 name: paper
 env: unscrew_thread
 env_overrides:
@@ -12,6 +13,7 @@ env_overrides:
   friction_range_nm: [0.1, 0.6]
   timestep_s: 0.0083333333
   n_substeps: 12
+  integrator: implicitfast   # the servos' damping implicit: Euler lets the arms ring at 1/120 s
 n_runs: 100
 seed: 0
 total_timesteps: 100000

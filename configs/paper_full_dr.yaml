@@ -18,6 +18,7 @@ env_overrides:
   obs_noise: 0.002
   timestep_s: 0.0083333333
   n_substeps: 12
+  integrator: implicitfast   # the servos' damping implicit: Euler lets the arms ring at 1/120 s
 n_runs: 100
 seed: 0
 total_timesteps: 100000

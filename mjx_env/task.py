@@ -146,12 +146,12 @@ class TaskConfig:
     """Physics timestep."""
     integrator: str = "euler"
     """MuJoCo integrator of the task's physics, 'euler' or 'implicitfast'. Euler (joint damping
-    implicit, the servos' velocity gain explicit) holds the thread within 0.05 % of Eq. 1 at
+    implicit, the servos' velocity gain explicit) holds the thread within 0.02 % of Eq. 1 at
     4 ms, and MJX and CPU MuJoCo agree to about 1e-6 with it; at 1/120 s the arms ring under it
-    (both grippers end an opening about 5 mm low with force control off, 1 mm up at 4 ms).
-    implicitfast applies the servos' velocity gain implicitly, so the arms track alike at either
-    step, but the thread's error after 10 steps at 1.5 mm/turn and 2 N*m grows to about 0.6 %
-    at 4 ms and 8 % at 1/120 s."""
+    (joints switch between their effort limits every substep, and the grippers end an opening
+    19 mm low). implicitfast applies the servos' velocity gain implicitly: at 1/120 s the arms
+    track within 0.08 rad and 1.1 mm of 4 ms and the thread holds within 0.2 %, so the studies
+    (configs/paper*.yaml) run it (tests/test_study_physics.py)."""
     solver_iterations: int = 100
     """Constraint solver iterations (MuJoCo's `opt.iterations`; MJX runs faster with fewer)."""
     solver_ls_iterations: int = 50
@@ -160,7 +160,7 @@ class TaskConfig:
     """Newton solver iterations in the MJX env (the CPU twin keeps `solver_iterations`): few, as a
     vmapped batch pays for every world's iterations. At the 4 ms default step they hold the thread
     within 1 % of Eq. 1 over 1.5-4.5 mm/turn and 0.05-2 N*m in any batch (tests/test_thread.py;
-    at the studies' 1/120 s, up to 1.8 % at 1.5 mm/turn), and the twin's relative
+    at the studies' 1/120 s with implicitfast, 0.2 %: tests/test_study_physics.py), and the twin's relative
     angle within 1e-2 rad over 50 control steps (tests/test_twin.py)."""
     mjx_ls_iterations: int = 8
     """Line-search iterations in the MJX env (see `mjx_solver_iterations`). Each costs its full

@@ -15,6 +15,8 @@
 #   env                   bottlefarm bench env, unscrew_thread at 1k, 4k, 16k and 32k worlds
 #   env_ls2               the same at 16k worlds with the default 8 line-search iterations and
 #                         with 2, one after the other (the solver's cost of the grip's convergence)
+#   env_integrator        the same at 16k worlds at the studies' step (12 x 1/120 s), Euler and
+#                         implicitfast one after the other (the cost of the studies' integrator)
 #   farm_paper            bench farm, configs/paper.yaml (100 runs DR), with the SB3 baseline
 #   farm_paper_repeat     the same study in a second fresh process, own empty cache, no SB3
 #   farm_paper_warm       the same study on farm_paper's (or study_paper's) filled caches, no SB3
@@ -34,7 +36,7 @@
 # A row's time limit is ROW_S seconds if set (e.g. farm_paper_S=300), else the default below.
 set -o pipefail
 cd "$(dirname "$0")/../.." || exit 1
-ALL="env env_ls2 farm_paper farm_paper_repeat farm_paper_warm farm_kinematic farm_no_dr farm_paper_autotune0
+ALL="env env_ls2 env_integrator farm_paper farm_paper_repeat farm_paper_warm farm_kinematic farm_no_dr farm_paper_autotune0
 farm_paper_par16 farm_paper_cmdbuf profile_chunk study_paper study_nominal study_full_dr"
 [ $# -eq 0 ] && { sed -n '2,/^set -o/p' "$0" | sed '$d'; exit 2; }
 [ "$1" = all ] && set -- $ALL
@@ -109,6 +111,17 @@ for row in "$@"; do
       [ -n "$ok" ] && python3 -c "import json, sys; json.dump({'benchmark': 'env_ls', 'ls8': json.load(open(sys.argv[1])),
           'ls2': json.load(open(sys.argv[2]))}, open(sys.argv[3], 'w'), indent=2)" \
           "$CACHE/env_ls8.json" "$CACHE/env_ls2.json" "$OUT/env_ls2_$CARD.json" ;;
+    env_integrator)  # both integrators at the studies' step, same width, same call, one JSON
+      cold env_integrator
+      ok=1
+      for integ in euler implicitfast; do
+        timeout "$(limit env_integrator 150)" python3 -m bottlefarm.cli bench env --batch-sizes $ENV_LS2_SIZES \
+          --steps $ENV_STEPS --set timestep_s=0.0083333333 --set n_substeps=12 --set integrator=$integ \
+          --out "$CACHE/env_$integ.json" 2>&1 | nowarp || { ok=; break; }
+      done
+      [ -n "$ok" ] && python3 -c "import json, sys; json.dump({'benchmark': 'env_integrator', 'euler': json.load(open(sys.argv[1])),
+          'implicitfast': json.load(open(sys.argv[2]))}, open(sys.argv[3], 'w'), indent=2)" \
+          "$CACHE/env_euler.json" "$CACHE/env_implicitfast.json" "$OUT/env_integrator_$CARD.json" ;;
     farm_paper) cold farm_paper; farm farm_paper "$(limit farm_paper 300)" paper "${SB3[@]}" ;;
     farm_paper_repeat) cold farm_paper_repeat; farm farm_paper_repeat "$(limit farm_paper_repeat 150)" paper --no-sb3 ;;
     farm_paper_warm)  # on the caches of farm_paper, or of study_paper (the same study) where that ran instead

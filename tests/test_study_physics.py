@@ -1,0 +1,112 @@
+"""The studies' physics (configs/paper.yaml's step and integrator) against the 4 ms reference: the
+arms track without ringing, the thread holds Eq. 1, and MJX agrees with the CPU twin there."""
+
+import jax
+import mujoco
+import numpy as np
+import pytest
+
+from bottlefarm import mjx_env
+from bottlefarm.train import sweep
+from tests.test_thread import PITCHES_MM_PER_TURN, TOL, _grid, thread_ratios
+
+# The physics keys of the shipped study (timestep, substeps, integrator); the DR ranges stay out,
+# each test sets its world.
+STUDY = {k: v for k, v in sweep.load_sweep("paper").env_overrides.items()
+         if k in ("timestep_s", "n_substeps", "integrator")}
+OPENING = np.array([1.0, -1.0])
+HALF = np.array([0.4, -0.4])
+
+
+def test_the_study_config_names_its_physics():
+    assert STUDY["integrator"] == "implicitfast" and STUDY["n_substeps"] * STUDY["timestep_s"] == pytest.approx(0.1)
+
+
+def _trace(action, steps=15, **overrides):
+    """Per control step: relative angle (rad), left and right gripper height change (mm), and
+    whether any arm joint's actuator force sits at its effort limit at the step's end."""
+    env = mjx_env.make_gym("unscrew_thread", **overrides)
+    env.reset(options={"pitch_m_per_rad": 2.7e-3 / (2 * np.pi), "friction_nm": 0.3})
+    sim = env.unwrapped.sim
+    m, d = sim.model, sim.data
+    joints = m.actuator_trnid[np.concatenate([sim.ids.left.ctrl, sim.ids.right.ctrl]), 0]
+    dofs, limits = m.jnt_dofadr[joints], m.jnt_actfrcrange[joints, 1]
+    z0 = {s: sim.grippers[s].p[2] for s in ("left", "right")}
+    rows = []
+    for _ in range(steps):
+        _, _, _, _, info = env.step(action)
+        rows.append((info["relative_angle"], *(1e3 * (sim.grippers[s].p[2] - z0[s]) for s in ("left", "right")),
+                     np.any(np.abs(d.qfrc_actuator[dofs]) >= 0.999 * limits)))
+    return np.array(rows)
+
+
+@pytest.mark.parametrize("action", [OPENING, HALF], ids=["opening", "half"])
+def test_studies_step_tracks_the_4ms_reference(action):
+    """Up to the left wrist's joint limit (step 13 of the opening, `README` "Known limits"), the
+    grippers' angle within 0.15 rad and their heights within 2.5 mm of 25 x 4 ms (measured 0.08
+    rad and 1.1 mm; Euler at 1/120 s ends 19 mm low)."""
+    ref = _trace(action)
+    study = _trace(action, **STUDY)
+    assert np.abs(study[:, 0] - ref[:, 0]).max() < 0.15
+    assert np.abs(study[:, 1:3] - ref[:, 1:3]).max() < 2.5
+    assert study[-1, 0] > 0.9 * ref[-1, 0] > 0.9  # it turned
+
+
+def test_arms_do_not_ring_at_the_studies_step():
+    """Under the study's integrator no arm joint reaches its effort limit in the first 10 steps of
+    the opening; Euler at the same step ends every one with joints at their limits (they switch
+    between the two limits every substep)."""
+    assert not _trace(OPENING, steps=10, **STUDY)[:, 3].any()
+    euler = _trace(OPENING, steps=10, **{**STUDY, "integrator": "euler"})
+    assert euler[:, 3].all()
+
+
+def test_cpu_twin_holds_the_thread_at_the_studies_step():
+    env = mjx_env.make_gym("unscrew_thread", **STUDY)
+    worst = 0.0
+    for p, f, a in zip(*_grid(), strict=True):
+        env.reset(options={"pitch_m_per_rad": float(p), "friction_nm": float(f)})
+        for _ in range(10):
+            _, _, _, _, info = env.step(np.array([a, -a]))
+        worst = max(worst, abs(info["cap_z_m"] / (float(p) * info["cap_angle_rad"]) - 1))
+    assert worst < TOL, worst  # about 0.2 %
+
+
+@pytest.fixture(scope="module")
+def study_env():
+    env = mjx_env.make("unscrew_thread", **STUDY)
+    return env, jax.jit(jax.vmap(env.reset)), jax.jit(env.step_batch)
+
+
+def test_mjx_holds_the_thread_at_the_studies_step(study_env):
+    """The whole pitch x friction x action grid in one batch (every pitch beside every other)."""
+    pitch, fric, act = _grid()
+    ratios = thread_ratios(*study_env, pitch, fric, act)
+    assert ratios.shape == (len(pitch),) and len(set(pitch.tolist())) == len(PITCHES_MM_PER_TURN)
+    assert np.abs(ratios - 1).max() < TOL, ratios  # about 0.2 %
+
+
+def test_mjx_matches_the_cpu_twin_at_the_studies_step(study_env):
+    env, reset, step = study_env
+    gym_env = mjx_env.make_gym("unscrew_thread", **STUDY)
+    rng = np.random.default_rng(0)
+    actions = np.clip(rng.normal([0.3, -0.3], 0.5, (30, 2)), -1, 1).astype(np.float32)
+    s = reset(jax.random.split(jax.random.PRNGKey(7), 2))
+    gym_env.reset(options={"pitch_m_per_rad": float(s.info["pitch"][0]), "friction_nm": float(s.info["friction"][0])})
+    worst = 0.0
+    for a in actions:
+        s = step(s, np.tile(a, (2, 1)))
+        _, _, term, trunc, info = gym_env.step(a)
+        worst = max(worst, abs(info["relative_angle"] - float(s.info["relative_angle"][0])))
+        if term or trunc or bool(s.done[0]):
+            break
+    assert abs(info["relative_angle"]) > 0.5  # it moved
+    assert worst < 1e-2, worst
+
+
+@pytest.mark.parametrize("name, value", [("euler", mujoco.mjtIntegrator.mjINT_EULER),
+                                         ("implicitfast", mujoco.mjtIntegrator.mjINT_IMPLICITFAST)])
+def test_the_integrator_reaches_both_models(name, value):
+    env = mjx_env.make("unscrew_thread", integrator=name)
+    assert env.mj_model.opt.integrator == value
+    assert mjx_env.make_gym("unscrew_thread", integrator=name).unwrapped.sim.model.opt.integrator == value
