@@ -18,8 +18,11 @@ OPENING = np.array([1.0, -1.0])
 HALF = np.array([0.4, -0.4])
 
 
-def test_the_study_config_names_its_physics():
+def test_the_study_configs_name_their_physics():
     assert STUDY["integrator"] == "implicitfast" and STUDY["n_substeps"] * STUDY["timestep_s"] == pytest.approx(0.1)
+    for name in ("paper_nominal", "paper_full_dr"):
+        overrides = sweep.load_sweep(name).env_overrides
+        assert {k: overrides[k] for k in STUDY} == STUDY, name
 
 
 def _trace(action, steps=15, **overrides):
@@ -86,11 +89,11 @@ def test_mjx_holds_the_thread_at_the_studies_step(study_env):
     assert np.abs(ratios - 1).max() < TOL, ratios  # about 0.2 %
 
 
-def test_mjx_matches_the_cpu_twin_at_the_studies_step(study_env):
-    env, reset, step = study_env
-    gym_env = mjx_env.make_gym("unscrew_thread", **STUDY)
-    rng = np.random.default_rng(0)
-    actions = np.clip(rng.normal([0.3, -0.3], 0.5, (30, 2)), -1, 1).astype(np.float32)
+def _twin_gap(env, reset, step):
+    """Largest |MJX - CPU twin| of the relative angle over 30 steps of random opening-biased
+    actions, from world 0's draws."""
+    gym_env = mjx_env.make_gym(env.scene, **STUDY)
+    actions = np.clip(np.random.default_rng(0).normal([0.3, -0.3], 0.5, (30, 2)), -1, 1).astype(np.float32)
     s = reset(jax.random.split(jax.random.PRNGKey(7), 2))
     gym_env.reset(options={"pitch_m_per_rad": float(s.info["pitch"][0]), "friction_nm": float(s.info["friction"][0])})
     worst = 0.0
@@ -101,6 +104,11 @@ def test_mjx_matches_the_cpu_twin_at_the_studies_step(study_env):
         if term or trunc or bool(s.done[0]):
             break
     assert abs(info["relative_angle"]) > 0.5  # it moved
+    return worst
+
+
+def test_mjx_matches_the_cpu_twin_at_the_studies_step(study_env):
+    worst = _twin_gap(*study_env)
     assert worst < 1e-2, worst
 
 
