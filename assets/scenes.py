@@ -11,8 +11,8 @@
   hinge = slide / p, i.e. z = p * theta (Eq. 1). The hinge axis points down, so the hinge
   angle equals the relative angle theta_left - theta_right of Eq. 5. Cap friction is the
   hinge's frictionloss; an armature on the slide keeps the equality stiff against the grip's
-  pull and the arms' damping (`_TASK_SLIDE_ARMATURE_KG`). Past the ISBT angle (pi) the env switches the equality off
-  and the cap is free to be lifted off.
+  pull and the arms' damping (`_TASK_SLIDE_ARMATURE_KG`). Past the ISBT angle (pi) the env
+  switches the equality off and the cap is free to be lifted off.
 - `full_task` (CPU pipeline): bottle standing on a table in front of the robot, arms at home,
   robot meshes colliding. The cap hinge has the same stiff friction row as in `unscrew_thread`,
   so a cap tighter than the pads' friction torque stays behind the slipping grippers.
@@ -46,8 +46,8 @@ _CAP_MASS_KG = 0.005
 # Armature of the cap's slide (kg). MuJoCo softens a constraint in proportion to its inverse
 # inertia along the constraint, and the thread's row reaches the 5 g slide through 1/p (4e3 rad/m
 # at 1.5 mm/turn): on the bare slide the grip's pull makes the thread soft, and MJX's few float32
-# solver iterations stop short of z = p * theta by several % at low pitch. With 0.1 kg the thread
-# holds within 1 % at 4 ms under Euler (tests/test_thread.py).
+# solver iterations stop short of z = p * theta by several % at low pitch. 0.1 kg (the full
+# task's value) holds the thread within 1 % at 4 ms under Euler.
 # In the task scenes the bottle hangs from the left gripper and the right gripper holds the cap,
 # so the slide shares its kinematic tree with both arms' damped joints. MuJoCo's implicitfast
 # (the studies' integrator, `TaskConfig.integrator`) solves the constraints with the plain mass

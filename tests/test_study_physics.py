@@ -8,7 +8,8 @@ import pytest
 
 from bottlefarm import mjx_env
 from bottlefarm.train import sweep
-from tests.test_thread import PITCHES_MM_PER_TURN, TOL, _grid, thread_ratios
+from tests.test_thread import PITCHES_MM_PER_TURN, TOL, _grid, cpu_twin_worst_error, thread_ratios
+from tests.test_twin import twin_gap
 
 # The physics keys of the shipped study (timestep, substeps, integrator); the DR ranges stay out,
 # each test sets its world.
@@ -65,13 +66,7 @@ def test_arms_do_not_ring_at_the_studies_step():
 
 
 def test_cpu_twin_holds_the_thread_at_the_studies_step():
-    env = mjx_env.make_gym("unscrew_thread", **STUDY)
-    worst = 0.0
-    for p, f, a in zip(*_grid(), strict=True):
-        env.reset(options={"pitch_m_per_rad": float(p), "friction_nm": float(f)})
-        for _ in range(10):
-            _, _, _, _, info = env.step(np.array([a, -a]))
-        worst = max(worst, abs(info["cap_z_m"] / (float(p) * info["cap_angle_rad"]) - 1))
+    worst = cpu_twin_worst_error(**STUDY)
     assert worst < TOL, worst  # about 0.2 %
 
 
@@ -89,26 +84,8 @@ def test_mjx_holds_the_thread_at_the_studies_step(study_env):
     assert np.abs(ratios - 1).max() < TOL, ratios  # about 0.2 %
 
 
-def _twin_gap(env, reset, step):
-    """Largest |MJX - CPU twin| of the relative angle over 30 steps of random opening-biased
-    actions, from world 0's draws."""
-    gym_env = mjx_env.make_gym(env.scene, **STUDY)
-    actions = np.clip(np.random.default_rng(0).normal([0.3, -0.3], 0.5, (30, 2)), -1, 1).astype(np.float32)
-    s = reset(jax.random.split(jax.random.PRNGKey(7), 2))
-    gym_env.reset(options={"pitch_m_per_rad": float(s.info["pitch"][0]), "friction_nm": float(s.info["friction"][0])})
-    worst = 0.0
-    for a in actions:
-        s = step(s, np.tile(a, (2, 1)))
-        _, _, term, trunc, info = gym_env.step(a)
-        worst = max(worst, abs(info["relative_angle"] - float(s.info["relative_angle"][0])))
-        if term or trunc or bool(s.done[0]):
-            break
-    assert abs(info["relative_angle"]) > 0.5  # it moved
-    return worst
-
-
 def test_mjx_matches_the_cpu_twin_at_the_studies_step(study_env):
-    worst = _twin_gap(*study_env)
+    worst = twin_gap(*study_env, n_worlds=2, steps=30)
     assert worst < 1e-2, worst
 
 

@@ -66,14 +66,20 @@ def test_mjx_holds_the_thread_in_any_batch(thread_env):
     assert np.abs(alone - 1).max() < TOL, alone
 
 
-def test_cpu_twin_holds_the_thread():
-    env = mjx_env.make_gym("unscrew_thread")
+def cpu_twin_worst_error(**overrides) -> float:
+    """Largest |z / (p * theta) - 1| of the CPU twin over the grid, after `STEPS` control steps."""
+    env = mjx_env.make_gym("unscrew_thread", **overrides)
     worst = 0.0
     for p, f, a in zip(*_grid(), strict=True):
         env.reset(options={"pitch_m_per_rad": float(p), "friction_nm": float(f)})
         for _ in range(STEPS):
             _, _, _, _, info = env.step(np.array([a, -a]))
         worst = max(worst, abs(info["cap_z_m"] / (float(p) * info["cap_angle_rad"]) - 1))
+    return worst
+
+
+def test_cpu_twin_holds_the_thread():
+    worst = cpu_twin_worst_error()
     assert worst < TOL, worst
 
 

@@ -15,27 +15,35 @@ def test_check_env(name):
     check_env(mjx_env.make_gym(name), skip_render_check=True)
 
 
-@pytest.mark.parametrize("fixture", ["kin_env", "thread_env"])
-def test_twin_matches_mjx(fixture, request):
-    benv = request.getfixturevalue(fixture)
-    cfg = benv.env.cfg
-    gym_env = mjx_env.make_gym(benv.env.scene, **{f: getattr(cfg, f) for f in cfg.__dataclass_fields__})
+def twin_gap(env, reset, step, n_worlds: int, steps: int) -> float:
+    """Largest |MJX - CPU twin| of the relative angle over `steps` control steps of random
+    opening-biased actions (world 0 of `n_worlds`, the twin given its pitch and friction), until
+    either episode ends. `env`'s config builds the twin; `reset` and `step` are MJX's, batched."""
+    cfg = env.cfg
+    gym_env = mjx_env.make_gym(env.scene, **{f: getattr(cfg, f) for f in cfg.__dataclass_fields__})
     rng = np.random.default_rng(0)
-    # Biased toward opening, so the thread and both arms see real motion over 50 steps.
-    actions = np.clip(rng.normal([0.3, -0.3], 0.5, (50, 2)), -1, 1).astype(np.float32)
-    s = benv.reset(jax.random.split(jax.random.PRNGKey(7), BATCH))
+    # Biased toward opening, so the thread and both arms see real motion.
+    actions = np.clip(rng.normal([0.3, -0.3], 0.5, (steps, 2)), -1, 1).astype(np.float32)
+    s = reset(jax.random.split(jax.random.PRNGKey(7), n_worlds))
     w = 0
     obs, _ = gym_env.reset(options={"pitch_m_per_rad": float(s.info["pitch"][w]),
                                     "friction_nm": float(s.info["friction"][w])})
     np.testing.assert_allclose(obs, np.asarray(s.obs[w]), atol=1e-5)
     worst = 0.0
     for a in actions:
-        s = benv.step(s, np.tile(a, (BATCH, 1)))
+        s = step(s, np.tile(a, (n_worlds, 1)))
         obs, r, term, trunc, info = gym_env.step(a)
         worst = max(worst, abs(info["relative_angle"] - float(s.info["relative_angle"][w])))
         if term or trunc or bool(s.done[w]):
             break
     assert abs(info["relative_angle"]) > 0.5  # it moved
+    return worst
+
+
+@pytest.mark.parametrize("fixture", ["kin_env", "thread_env"])
+def test_twin_matches_mjx(fixture, request):
+    benv = request.getfixturevalue(fixture)
+    worst = twin_gap(benv.env, benv.reset, benv.step, BATCH, steps=50)
     assert worst < 1e-2, worst
 
 
