@@ -88,6 +88,24 @@ study() {
   farm "$row" "$s" "$config" --no-sb3 --results-out "$dir" || return
   tar -C "$OUT" --exclude state.npz -czf "$OUT/${row}_$CARD.tgz" "$row" && rm -rf "$dir"
 }
+# env_pair ROW BENCHMARK KEY1 SETS1 KEY2 SETS2: `bench env` at $ENV_LS2_SIZES worlds under two
+# settings (`--set` flags), one after the other in the same call, cold, into one JSON
+# $OUT/ROW_CARD.json: {"benchmark": BENCHMARK, KEY1: the first's JSON, KEY2: the second's}.
+env_pair() {
+  local row=$1 benchmark=$2 key sets files=()
+  shift 2
+  cold "$row"
+  while [ $# -gt 0 ]; do
+    key=$1 sets=$2; shift 2
+    # shellcheck disable=SC2086  # $sets holds several --set flags
+    timeout "$(limit "$row" 150)" python3 -m bottlefarm.cli bench env --batch-sizes $ENV_LS2_SIZES \
+      --steps $ENV_STEPS $sets --out "$CACHE/${row}_$key.json" 2>&1 | nowarp || return
+    files+=("$key" "$CACHE/${row}_$key.json")
+  done
+  python3 -c "import json, sys; a = sys.argv[3:]; json.dump({'benchmark': sys.argv[1],
+      **{k: json.load(open(f)) for k, f in zip(a[::2], a[1::2])}}, open(sys.argv[2], 'w'), indent=2)" \
+    "$benchmark" "$OUT/${row}_$CARD.json" "${files[@]}"
+}
 flagged() {  # flagged ROW FLAGS: the DR study cold with XLA_FLAGS
   if ! xla_ok "$2"; then echo "$1: this jaxlib does not accept XLA_FLAGS=$2; skipped"; return 1; fi
   cold "$1"; XLA_FLAGS="$2" farm "$1" "$(limit "$1" 150)" paper --no-sb3
@@ -101,27 +119,11 @@ for row in "$@"; do
       cold env
       timeout "$(limit env 400)" python3 -m bottlefarm.cli bench env --batch-sizes $ENV_SIZES \
         --steps $ENV_STEPS --out "$OUT/env_$CARD.json" 2>&1 | nowarp ;;
-    env_ls2)  # both settings at the same width in the same call, one JSON
-      cold env_ls2
-      ok=1
-      for ls in 8 2; do
-        timeout "$(limit env_ls2 150)" python3 -m bottlefarm.cli bench env --batch-sizes $ENV_LS2_SIZES \
-          --steps $ENV_STEPS --set mjx_ls_iterations=$ls --out "$CACHE/env_ls$ls.json" 2>&1 | nowarp || { ok=; break; }
-      done
-      [ -n "$ok" ] && python3 -c "import json, sys; json.dump({'benchmark': 'env_ls', 'ls8': json.load(open(sys.argv[1])),
-          'ls2': json.load(open(sys.argv[2]))}, open(sys.argv[3], 'w'), indent=2)" \
-          "$CACHE/env_ls8.json" "$CACHE/env_ls2.json" "$OUT/env_ls2_$CARD.json" ;;
-    env_integrator)  # both integrators at the studies' step, same width, same call, one JSON
-      cold env_integrator
-      ok=1
-      for integ in euler implicitfast; do
-        timeout "$(limit env_integrator 150)" python3 -m bottlefarm.cli bench env --batch-sizes $ENV_LS2_SIZES \
-          --steps $ENV_STEPS --set timestep_s=0.0083333333 --set n_substeps=12 --set integrator=$integ \
-          --out "$CACHE/env_$integ.json" 2>&1 | nowarp || { ok=; break; }
-      done
-      [ -n "$ok" ] && python3 -c "import json, sys; json.dump({'benchmark': 'env_integrator', 'euler': json.load(open(sys.argv[1])),
-          'implicitfast': json.load(open(sys.argv[2]))}, open(sys.argv[3], 'w'), indent=2)" \
-          "$CACHE/env_euler.json" "$CACHE/env_implicitfast.json" "$OUT/env_integrator_$CARD.json" ;;
+    env_ls2) env_pair env_ls2 env_ls ls8 "--set mjx_ls_iterations=8" ls2 "--set mjx_ls_iterations=2" ;;
+    env_integrator)
+      study_step="--set timestep_s=0.0083333333 --set n_substeps=12"
+      env_pair env_integrator env_integrator euler "$study_step --set integrator=euler" \
+        implicitfast "$study_step --set integrator=implicitfast" ;;
     farm_paper) cold farm_paper; farm farm_paper "$(limit farm_paper 300)" paper "${SB3[@]}" ;;
     farm_paper_repeat) cold farm_paper_repeat; farm farm_paper_repeat "$(limit farm_paper_repeat 150)" paper --no-sb3 ;;
     farm_paper_warm)  # on the caches of farm_paper, or of study_paper (the same study) where that ran instead
