@@ -90,6 +90,8 @@ def _write(out, env_name, n_sub, dev, n_steps, rows, env=None) -> dict:
         "benchmark": "env",
         "env": env_name,
         "n_substeps": n_sub,
+        "timestep_s": None if env is None else env.cfg.timestep_s,
+        "integrator": None if env is None else env.cfg.integrator,
         "mjx_solver_iterations": None if env is None else [env.cfg.mjx_solver_iterations, env.cfg.mjx_ls_iterations],
         "lean_scene": None if env is None else env.cfg.lean_scene,
         "nv": None if env is None else env.mj_model.nv,
