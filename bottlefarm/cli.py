@@ -101,8 +101,6 @@ def _plot(args: argparse.Namespace) -> int:
 def _compare(args: argparse.Namespace) -> int:
     from bottlefarm.train import plots
 
-    if not 0 < args.converge_tol < 1:
-        raise UserError(f"--converge-tol {args.converge_tol}: need a fraction of the plateau in (0, 1), e.g. 0.05")
     try:
         text, paths = plots.compare(args.sweeps, out=args.out, converge_tol=args.converge_tol)
     except (FileNotFoundError, ValueError) as e:  # plots names the folder or file

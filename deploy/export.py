@@ -22,7 +22,9 @@ def select_run(sweep_dir: pathlib.Path, run: int | None) -> tuple[int, pathlib.P
         raise convert.CheckpointError(f"{sweep_dir} does not exist: give the results/<sweep> folder of "
                                       f"`bottlefarm train`")
     if not ck.is_dir():
-        if (sweep_dir / "brax_status.json").is_file():
+        from bottlefarm.train.results import BRAX_STATUS
+
+        if (sweep_dir / BRAX_STATUS).is_file():
             raise convert.CheckpointError(f"{sweep_dir} holds a `--trainer brax` run, which saves no checkpoints; "
                                           f"deploy a run of the farm (`bottlefarm train` without --trainer)")
         raise convert.CheckpointError(f"{sweep_dir} has no checkpoints/ folder: is it a sweep results folder?")

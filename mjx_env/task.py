@@ -121,6 +121,31 @@ def min_singular_value(J, xp=np):
 # module does not import mujoco).
 _INTEGRATORS = {"euler": 0, "implicitfast": 3}
 
+_POSITIVE = (lambda v: v > 0, "> 0")
+_NON_NEGATIVE = (lambda v: v >= 0, ">= 0")
+_AT_LEAST_ONE = (lambda v: v >= 1, ">= 1")
+# TaskConfig's scalar fields and where each must lie (checked in __post_init__).
+_SCALAR_BOUNDS = {
+    "max_delta_rad": _POSITIVE,
+    "n_substeps": _AT_LEAST_ONE,
+    "timestep_s": _POSITIVE,
+    "solver_iterations": _AT_LEAST_ONE,
+    "solver_ls_iterations": _AT_LEAST_ONE,
+    "mjx_solver_iterations": _AT_LEAST_ONE,
+    "mjx_ls_iterations": _AT_LEAST_ONE,
+    "mjx_solver_tolerance": (lambda v: 0 <= v < 1, "in [0, 1)"),
+    "max_episode_steps": _AT_LEAST_ONE,
+    "success_tol_rad": _POSITIVE,
+    "ik_iters": _AT_LEAST_ONE,
+    "ik_damping": _POSITIVE,
+    "singular_threshold": _NON_NEGATIVE,
+    "init_jitter_rad": _NON_NEGATIVE,
+    "obs_noise": _NON_NEGATIVE,
+    "ft_noise_n": _NON_NEGATIVE,
+    "action_noise_std": _NON_NEGATIVE,
+    "release_angle_rad": (lambda v: 0 < v <= 2 * math.pi, "in (0, 2 pi]"),
+}
+
 # The kind of each TaskConfig annotation: (test, what a user should write).
 _FIELD_KINDS = {
     "float": (lambda v: kinds.is_number(v) and math.isfinite(v), "a finite number"),
@@ -241,28 +266,8 @@ class TaskConfig:
             lo, hi = getattr(self, key)
             cast = int if key == "latency_steps_range" and float(lo).is_integer() and float(hi).is_integer() else float
             object.__setattr__(self, key, (cast(lo), cast(hi)))
-        checks = {  # field: (holds, where it must lie)
-            "max_delta_rad": (self.max_delta_rad > 0, "> 0"),
-            "n_substeps": (self.n_substeps >= 1, ">= 1"),
-            "timestep_s": (self.timestep_s > 0, "> 0"),
-            "solver_iterations": (self.solver_iterations >= 1, ">= 1"),
-            "solver_ls_iterations": (self.solver_ls_iterations >= 1, ">= 1"),
-            "mjx_solver_iterations": (self.mjx_solver_iterations >= 1, ">= 1"),
-            "mjx_ls_iterations": (self.mjx_ls_iterations >= 1, ">= 1"),
-            "mjx_solver_tolerance": (0 <= self.mjx_solver_tolerance < 1, "in [0, 1)"),
-            "max_episode_steps": (self.max_episode_steps >= 1, ">= 1"),
-            "success_tol_rad": (self.success_tol_rad > 0, "> 0"),
-            "ik_iters": (self.ik_iters >= 1, ">= 1"),
-            "ik_damping": (self.ik_damping > 0, "> 0"),
-            "singular_threshold": (self.singular_threshold >= 0, ">= 0"),
-            "init_jitter_rad": (self.init_jitter_rad >= 0, ">= 0"),
-            "obs_noise": (self.obs_noise >= 0, ">= 0"),
-            "ft_noise_n": (self.ft_noise_n >= 0, ">= 0"),
-            "action_noise_std": (self.action_noise_std >= 0, ">= 0"),
-            "release_angle_rad": (0 < self.release_angle_rad <= 2 * math.pi, "in (0, 2 pi]"),
-        }
-        for key, (ok, where) in checks.items():
-            if not ok:
+        for key, (holds, where) in _SCALAR_BOUNDS.items():
+            if not holds(getattr(self, key)):
                 raise ValueError(f"task config {key}={getattr(self, key)!r}: must be {where}")
         if self.mode not in ("dynamic", "kinematic"):
             raise ValueError(f"task config mode={self.mode!r}; expected 'dynamic' or 'kinematic'")

@@ -294,7 +294,8 @@ CASES = [
            argv[0]) for argv, words in (  # relative paths: the test runs in its own folder
         (["quickstart", "--pipeline-runs", "0"], r"--pipeline-runs 0: must be at least 1 \(full-task runs\)"),
         (["quickstart", "--gap-runs", "-1"], "--gap-runs -1: must be at least 1"),
-        (["compare", "none", "--converge-tol", "1.5"], r"--converge-tol 1.5: need a fraction .* in \(0, 1\)"),
+        (["compare", "none", "--converge-tol", "1.5"],
+         r"converge tolerance 1.5 \(--converge-tol\): need a fraction .* in \(0, 1\)"),
         (["gap", "--heldout", "--policy", "a=none.zip", "--jobs", "0"], "--jobs 0: must be at least 1"),
         (["gap", "--heldout", "--policy", "a=none.zip", "--resume"], r"--resume: .*episodes\.jsonl does not exist"),
         (["gap", "--heldout", "--policy", "a=none.zip", "--servo-gain-scale", "0"], r"servo_gain_scale.: 0\.0.*\(0, 1"),

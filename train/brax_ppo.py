@@ -21,7 +21,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from bottlefarm.train.results import atomic_write_json
+from bottlefarm.train.results import BRAX_STATUS, atomic_write_json
 from bottlefarm.train.sweep import SweepConfig, dr_ranges, save_resolved, task_overrides
 
 
@@ -89,7 +89,7 @@ def brax_kwargs(cfg: SweepConfig) -> dict[str, Any]:
 
 
 def train_sweep(cfg: SweepConfig) -> dict[str, Any]:
-    """Train run 0 of `cfg` with Brax's PPO; writes config.yaml and brax_status.json to out."""
+    """Train run 0 of `cfg` with Brax's PPO; writes config.yaml and `BRAX_STATUS` to out."""
     ensure_device_put_replicated()
     from brax.training.agents.ppo import train as brax_train
 
@@ -114,5 +114,5 @@ def train_sweep(cfg: SweepConfig) -> dict[str, Any]:
     status = {"trainer": "brax", "sweep": cfg.name, "brax_kwargs": kwargs, "wall_s": wall_s,
               "progress": progress,
               "eval_episode_reward": progress[-1].get("eval/episode_reward") if progress else None}
-    atomic_write_json(out / "brax_status.json", json.loads(json.dumps(status, default=float)))
+    atomic_write_json(out / BRAX_STATUS, json.loads(json.dumps(status, default=float)))
     return status

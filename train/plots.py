@@ -26,7 +26,7 @@ import numpy as np
 import yaml
 
 from bottlefarm.train.keyvalue import load_yaml
-from bottlefarm.train.results import read_metrics
+from bottlefarm.train.results import BRAX_STATUS, read_metrics
 
 REWARD, LENGTH, SUCCESS = "rollout/ep_rew_mean", "rollout/ep_len_mean", "rollout/success_rate"
 EPISODES = "time/episodes"
@@ -49,9 +49,9 @@ def load_sweep_metrics(folder: str | pathlib.Path) -> tuple[str, dict[str, np.nd
     folder = pathlib.Path(folder)
     path = folder / "metrics.csv"
     if not path.exists():
-        if (folder / "brax_status.json").is_file():
+        if (folder / BRAX_STATUS).is_file():
             raise FileNotFoundError(f"{folder} holds a `--trainer brax` run, which keeps no metrics.csv "
-                                    f"(its progress is in brax_status.json); plot a farm sweep")
+                                    f"(its progress is in {BRAX_STATUS}); plot a farm sweep")
         raise FileNotFoundError(f"{path} not found: is {folder} a results/<sweep> folder of "
                                 f"`bottlefarm train`?")
     name = folder.name
@@ -289,6 +289,9 @@ def _summary(name: str, rows: list[dict]) -> dict:
 def compare(folders: Sequence[str | pathlib.Path], out: str | pathlib.Path = "compare.png",
             converge_tol: float = 0.05) -> tuple[str, list[pathlib.Path]]:
     """Text table (per run, best run, across sweeps), a PNG at `out` and a CSV beside it."""
+    if not 0 < converge_tol < 1:  # `bottlefarm compare --converge-tol`
+        raise ValueError(f"converge tolerance {converge_tol} (--converge-tol): need a fraction of the plateau "
+                         f"in (0, 1), e.g. 0.05")
     plt = _matplotlib()
     out = _png_path(out)
     tables = [run_table(f, converge_tol, name, m) for f, (name, m) in zip(folders, _load_all(folders), strict=True)]

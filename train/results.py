@@ -27,6 +27,8 @@ import numpy as np
 from flax import traverse_util
 
 FIRST_COLUMNS = ("run", "update", "env_steps", "failed")
+# What `bottlefarm train --trainer brax` writes instead of metrics.csv and checkpoints/ (`train.brax_ppo`).
+BRAX_STATUS = "brax_status.json"
 
 
 def atomic_write_bytes(path: pathlib.Path, data: bytes) -> None:
