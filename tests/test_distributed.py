@@ -3,9 +3,11 @@ as two hosts of a cluster would: the same results as one process, files only fro
 a resume with another process count refused, and a killed process ending the other."""
 
 import csv
+import json
 import os
 import pathlib
 import re
+import shutil
 import signal
 import socket
 import subprocess
@@ -115,6 +117,28 @@ def test_only_process_zero_writes(sweeps):
     base, _ = sweeps
     assert _files(base / "p1") == []
     assert _files(base / "p0") == _files(base / "one")
+
+
+@pytest.mark.slow
+def test_mpirun_trains_the_one_process_sweep(sweeps, tmp_path):
+    """Open MPI's `mpirun -n 2` (Debian's openmpi-bin, Open MPI 4), no `JAX_*` variables: JAX finds
+    the job by itself, both processes share one working folder, and the sweep is the one process's."""
+    base, _ = sweeps
+    mpirun = shutil.which("mpirun")
+    assert mpirun, "the slow tier launches through Open MPI: install it (Debian: apt-get install openmpi-bin)"
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("JAX_", "SLURM_", "OMPI_"))}
+    env.update(JAX_PLATFORMS="cpu", BOTTLEFARM_JAX_CACHE=str(base / "cache"), PYTHONUNBUFFERED="1")
+    root = ["--allow-run-as-root"] if os.geteuid() == 0 else []
+    cmd = [mpirun, "-n", "2", "--oversubscribe", *root, sys.executable, "-c", CLI, "train", *SWEEP,
+           "--set", "total_timesteps=4096", "--out", "results/s"]
+    done = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=900)
+    assert done.returncode == 0, done.stderr[-3000:]
+    for rank in range(2):
+        assert f"task {rank} of 2 (Open MPI): joining the sweep's processes" in done.stderr, done.stderr[-3000:]
+    status = json.loads((tmp_path / "results/s/status.json").read_text())
+    assert status["processes"] == 2 and status["done"], status
+    _assert_metrics_close(_metrics(base / "one/results/s/metrics.csv"), _metrics(tmp_path / "results/s/metrics.csv"))
+    assert _files(tmp_path / "results/s") == _files(base / "one/results/s")
 
 
 @pytest.mark.slow

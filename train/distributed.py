@@ -77,13 +77,25 @@ _SLURM_STEP = ("SLURM_JOB_ID", "SLURM_STEP_NODELIST", "SLURM_NTASKS", "SLURM_PRO
 _OMPI_JOB = ("OMPI_MCA_orte_hnp_uri", "OMPI_COMM_WORLD_SIZE", "OMPI_COMM_WORLD_RANK")
 
 
+# (launcher, its variables, the task count's, this task's rank's)
+_CLUSTERS = (("SLURM", _SLURM_STEP, "SLURM_NTASKS", "SLURM_PROCID"),
+             ("Open MPI", _OMPI_JOB, "OMPI_COMM_WORLD_SIZE", "OMPI_COMM_WORLD_RANK"))
+
+
+def _cluster_task(environ: Mapping[str, str]) -> str | None:
+    """'task R of N (LAUNCHER)' for a SLURM step or Open MPI job of more than one task that
+    `jax.distributed` configures by itself (every variable it reads is set), else None."""
+    for launcher, keys, count, rank in _CLUSTERS:
+        if all(k in environ for k in keys) and environ[count].isdigit():
+            n = int(environ[count])
+            return f"task {environ[rank]} of {n} ({launcher})" if n > 1 else None
+    return None
+
+
 def cluster_detected(environ: Mapping[str, str] = os.environ) -> bool:
     """A SLURM step or Open MPI job of more than one task that `jax.distributed` configures by
     itself (every variable it reads is set)."""
-    for keys, count in ((_SLURM_STEP, "SLURM_NTASKS"), (_OMPI_JOB, "OMPI_COMM_WORLD_SIZE")):
-        if all(k in environ for k in keys) and environ[count].isdigit():
-            return int(environ[count]) > 1
-    return False
+    return _cluster_task(environ) is not None
 
 
 def initialization_timeout_s(environ: Mapping[str, str] = os.environ) -> int:
@@ -113,7 +125,7 @@ def initialize(environ: Mapping[str, str] = os.environ) -> int:
     if settings:
         who = f"process {settings['process_id']} of {settings['num_processes']}"
     else:
-        who = "this process"
+        who = _cluster_task(environ)
     # JAX waits silently and then ends the process (a fatal error, no exception) when a peer
     # never comes: say what it waits for first.
     print(f"{who}: joining the sweep's processes at {where} (waits up to {timeout} s; "
