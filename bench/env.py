@@ -1,10 +1,10 @@
 """`bottlefarm bench env`: control and physics steps/s of the MJX env vs bare `mjx.step`.
 
 For each batch size: compile time and rate of `jit(vmap(env.step))`, and in the same process
-the rate of `jit(vmap(n_substeps x mjx.step))` on the same model with the arm targets moving
-as in the env, so the env's overhead (IK, force control, observation) is a ratio:
-`overhead_vs_bare` = bare physics steps/s / env physics steps/s - 1. Writes JSON (default
-`results/bench/env.json`).
+the rate of `jit(vmap(n_substeps x mjx.step))` on the same model as the env's substeps step it
+(`floor.physics_model`: sensors off) with the arm targets moving as in the env, so the env's
+overhead (IK, force control, observation) is a ratio: `overhead_vs_bare` = bare physics steps/s
+/ env physics steps/s - 1. Writes JSON (default `results/bench/env.json`).
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ import jax.numpy as jnp
 from mujoco import mjx
 
 from bottlefarm import mjx_env
+from bottlefarm.bench import floor
 
 
 def _time(fn, args, n_steps):
@@ -47,7 +48,7 @@ def main(env_name: str = "unscrew_thread", batch_sizes=(1024, 4096, 16384, 32768
         step = jax.jit(jax.vmap(env.step))
         env_compile, env_dt = _time(step, (state, action), n_steps)
 
-        model = env.mjx_model
+        model = floor.physics_model(env)
         # Bare physics moves the arms as the env does (each control step adds the first IK
         # increment to the targets): resting arms would let the solver exit early and make
         # the comparison unfair to the env.

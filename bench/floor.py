@@ -1,9 +1,10 @@
 """The physics floor of a study: its physics steps at bare `mjx.step`'s rate.
 
 `bare_rate(env, n_worlds, sharding)` times `jit(vmap(n_substeps x mjx.step))` on the env's own
-MJX model at `n_worlds` worlds (the width one farm program steps: slots x envs per run), from
-the env's reset pose with every actuator's target moving `CTRL_STEP` per control step (resting
-arms let the solver exit early, which would flatter the floor). The first call (compile and
+MJX model as its substeps step it (`physics_model`: sensors off) at `n_worlds` worlds (the width
+one farm program steps: slots x envs per run), from the env's reset pose with every actuator's
+target moving `CTRL_STEP` per control step (resting arms let the solver exit early, which would
+flatter the floor). The first call (compile and
 warm-up) is not timed; then `n_calls` control steps are. `floor(...)` turns it into the study's
 floor: physics steps / bare rate, and the ratio wall-clock / floor.
 
@@ -26,12 +27,19 @@ CTRL_STEP = 1e-3
 """Change of every actuator's target per control step in the bare loop (ctrl units: rad)."""
 
 
+def physics_model(env: Any) -> mjx.Model:
+    """The env's MJX model as its physics substeps step it: with the sensors off (the env reads
+    its one sensor, the right wrist's force, once per control step, after the last substep)."""
+    m = env.mjx_model
+    return m.replace(opt=m.opt.replace(disableflags=m.opt.disableflags | mjx.DisableBit.SENSOR))
+
+
 def bare_rate(env: Any, n_worlds: int, sharding: NamedSharding | None = None,
               n_calls: int = 5) -> dict[str, float]:
     """Bare `mjx.step` physics steps/s at `n_worlds` worlds, sharded like the farm's runs axis
     (`sharding`, leading axis; None: one device). Returns {"bare_rate_steps_per_s",
     "bare_compile_s", "bare_timed_s", "bare_calls"}."""
-    model, n_sub = env.mjx_model, env.cfg.n_substeps
+    model, n_sub = physics_model(env), env.cfg.n_substeps
     one = jax.jit(env.reset)(jax.random.PRNGKey(0)).pipeline_state
     put = (lambda x: jax.device_put(x, sharding)) if sharding is not None else jnp.asarray
     data = jax.tree_util.tree_map(lambda x: put(np.broadcast_to(np.asarray(x), (n_worlds, *np.shape(x)))), one)

@@ -26,6 +26,8 @@
 #   farm_paper_par16      farm_paper with XLA_FLAGS=--xla_gpu_force_compilation_parallelism=16
 #   farm_paper_cmdbuf     farm_paper with while loops as CUDA-graph nodes
 #                         (XLA_FLAGS=--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL)
+#   compile_flags         scripts/gpu/compile_flags.py configs/paper.yaml: bare mjx.step at the DR
+#                         study's width compiled cold under XLA flag sets, one fresh process each
 #   profile_chunk         scripts/gpu/profile_chunk.py configs/paper.yaml: compile and run time
 #                         of the update's pieces
 #   study_paper           the DR study trained with every result written (bench farm --results-out),
@@ -37,7 +39,7 @@
 set -o pipefail
 cd "$(dirname "$0")/../.." || exit 1
 ALL="env env_ls2 env_integrator farm_paper farm_paper_repeat farm_paper_warm farm_kinematic farm_no_dr farm_paper_autotune0
-farm_paper_par16 farm_paper_cmdbuf profile_chunk study_paper study_nominal study_full_dr"
+farm_paper_par16 farm_paper_cmdbuf compile_flags profile_chunk study_paper study_nominal study_full_dr"
 [ $# -eq 0 ] && { sed -n '2,/^set -o/p' "$0" | sed '$d'; exit 2; }
 [ "$1" = all ] && set -- $ALL
 for row in "$@"; do
@@ -136,6 +138,9 @@ for row in "$@"; do
     farm_paper_autotune0) flagged farm_paper_autotune0 --xla_gpu_autotune_level=0 ;;
     farm_paper_par16) flagged farm_paper_par16 --xla_gpu_force_compilation_parallelism=16 ;;
     farm_paper_cmdbuf) flagged farm_paper_cmdbuf --xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL ;;
+    compile_flags)
+      timeout "$(limit compile_flags 420)" python3 scripts/gpu/compile_flags.py configs/paper.yaml \
+        "$OUT/compile_flags_$CARD.json" "${SETS[@]}" 2>&1 | nowarp ;;
     profile_chunk)
       export BOTTLEFARM_JAX_CACHE=off
       timeout "$(limit profile_chunk 200)" python3 scripts/gpu/profile_chunk.py configs/paper.yaml \
