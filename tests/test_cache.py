@@ -42,7 +42,8 @@ class FakeDevice:
 
 def test_each_key_part_invalidates(tmp_path, monkeypatch):
     """The farm's key parts: unchanged is a hit; a source file's content, a config value that
-    shapes the programs, a version and the device kind each give a miss."""
+    shapes the programs, a version, the device kind, the scene, the slot count, per-run env
+    params and the env's overrides each give a miss."""
     env = mjx_env.make("unscrew", mode="kinematic")
     devices = jax.devices()
     cfg = config(tmp_path / "out")
@@ -70,6 +71,14 @@ def test_each_key_part_invalidates(tmp_path, monkeypatch):
     monkeypatch.setattr(cache, "versions", lambda: real)
     fake = [FakeDevice(d.platform, d.device_kind + " (another)") for d in devices]
     assert probe(folder, parts(devs=fake)) == "miss"
+    assert probe(folder, parts()) == "hit"
+    # The scene itself (another model under the same sweep fields), the slot count, per-run env
+    # params and the env's overrides.
+    other_scene = mjx_env.make("unscrew", mode="kinematic", timestep_s=0.005)
+    assert probe(folder, F.program_key_parts(cfg, other_scene, 4, devices)) == "miss"
+    assert probe(folder, F.program_key_parts(cfg, env, 8, devices)) == "miss"
+    assert probe(folder, parts(config(tmp_path / "out", "action_noise_stds=[0, 0, 0, 0.01]"))) == "miss"
+    assert probe(folder, parts(config(tmp_path / "out", "env_overrides.k_f_m_per_n=-1.0e-4"))) == "miss"
     assert probe(folder, parts()) == "hit"
 
 

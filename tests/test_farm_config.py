@@ -146,6 +146,10 @@ def test_per_run_actuation_dr_resolves_per_run_and_is_checked():
     assert run1 == {"pitch_range_m_per_rad": run1["pitch_range_m_per_rad"], "friction_range_nm": (0.1, 0.6),
                     "grip_torque_range_nm": (1.0, 2.0), "servo_kp_scale_range": (1.0, 1.5),
                     "latency_steps_range": (2, 2), "action_noise_std": 0.05, "obs_noise": 0.0}
+    # Per-run noise stds alone (no per-run range) reach the runs too.
+    noise_only = sweep.load_sweep(ROOT / "configs/paper.yaml", ["n_runs=2", "obs_noise_stds=[0.0, 0.01]"])
+    assert [r["obs_noise"] for r in sweep.run_dr_ranges(noise_only)] == [0.0, 0.01]
+    assert "action_noise_std" not in sweep.run_dr_ranges(noise_only)[0]  # the env's own
     # The env randomizes the servos over the runs' union, so every run's own range reaches it.
     assert sweep.task_overrides(cfg)["servo_kp_scale_range"] == (0.5, 1.5)
     assert "servo_kp_scale_range" not in sweep.task_overrides(sweep.load_sweep(ROOT / "configs/paper.yaml"))

@@ -96,6 +96,17 @@ def test_checkpoints_and_resume_carry_per_run_ranges(dr_farm, tmp_path):
                                      "friction_range_nm": FRICTION[run]}
 
 
+def test_per_run_noise_stds_alone_reach_the_runs():
+    """A sweep whose runs differ only in their noise stds gives each run its own (the env's
+    ranges for the rest)."""
+    cfg = sweep.load_sweep(ROOT / "configs/quick.yaml", ["n_runs=2", "action_noise_stds=[0.0, 0.1]",
+                                                         "obs_noise_stds=[0.02, 0.0]"])
+    _, _, params = F.build_farm(cfg).run_inputs()
+    np.testing.assert_allclose(params.action_noise_std, [0.0, 0.1])
+    np.testing.assert_allclose(params.obs_noise_std, [0.02, 0.0])
+    np.testing.assert_allclose(params.pitch_m_per_rad[0], params.pitch_m_per_rad[1])
+
+
 def test_per_run_ranges_need_an_env_with_dr_params():
     cfg = sweep.from_dict(dict(n_runs=2, friction_ranges_nm=FRICTION,
                                ppo=dict(n_envs=4, n_steps=16, n_epochs=1, batch_size=64)))

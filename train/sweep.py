@@ -320,8 +320,9 @@ def dr_ranges(cfg: SweepConfig, run: int | None = None) -> dict[str, list[float]
 
 def run_dr_ranges(cfg: SweepConfig) -> list[dict[str, tuple[float, float]]] | None:
     """Per-run keyword arguments of the env's `dr_params` ([n_runs] dicts of TaskConfig range
-    fields), or None when the sweep has no per-run ranges (every reset uses the env's own)."""
-    if all(getattr(cfg, name) is None for name in _RUN_RANGES):
+    fields and noise stds), or None when the sweep has no per-run ranges or stds (every reset
+    uses the env's own)."""
+    if all(getattr(cfg, name) is None for name in RUN_RANGE_KEYS):
         return None
     return [{k: tuple(v) if isinstance(v, list) else v for k, v in dr_ranges(cfg, run).items()}
             for run in range(cfg.n_runs)]
