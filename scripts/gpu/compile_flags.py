@@ -14,9 +14,9 @@ The sets `split4` and `split6` keep XLA's defaults and split each physics step i
 or six programs (`SPLITS`: positions, or kinematics / inertia / constraints; velocities,
 actuation and smooth acceleration; the constraint solver; the integrator), compiled at once in
 as many threads and stepped one after the other from Python (48 or 72 dispatches per control
-step at 12 substeps): whether one large program's compile, which
-XLA runs largely serially, goes faster in pieces, and what the extra dispatches and the Data
-written between pieces cost. It first checks that the pieces step as `mjx.step` does.
+step at 12 substeps): whether the physics compiles sooner in pieces compiled side by side than
+as one program, and what the extra dispatches and the Data written between pieces cost. Each
+also checks on four worlds that its pieces step as `mjx.step` does (`max_gap_vs_mjx_step`).
 """
 
 from __future__ import annotations
