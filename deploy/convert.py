@@ -128,15 +128,30 @@ def load_farm_checkpoint(folder: pathlib.Path, stem: str = "params") -> tuple[di
     return state_dict, meta, npz
 
 
+_FARM_DEFAULTS = {"learning_rate": 1e-3, "gamma": 0.99, "gae_lambda": 0.95, "clip_range": 0.2,
+                  "ent_coef": 0.0, "vf_coef": 0.5, "max_grad_norm": 0.5}
+"""SB3 `PPO` arguments a checkpoint's `hparams` may set, at `train.config.PPOConfig`'s defaults."""
+
+
+def sb3_hparams(model) -> dict[str, float]:
+    """The `_FARM_DEFAULTS` fields of an SB3 `PPO` (a schedule, such as a loaded zip's clip
+    range, at its start)."""
+    def value(v):
+        return float(v(1.0) if callable(v) else v)
+    return {k: value(getattr(model, k)) for k in _FARM_DEFAULTS}
+
+
 def build_sb3(state_dict: dict[str, np.ndarray], net: dict[str, Any], hparams: dict[str, float] | None = None):
     """An SB3 `PPO` whose policy holds exactly `state_dict`."""
     import torch
     from stable_baselines3 import PPO
 
     env = _SpacesOnlyEnv(net["obs_size"], net["action_size"], net.get("action_low", -1.0), net.get("action_high", 1.0))
-    hp = hparams or {}
+    # The run's PPO maths where its checkpoint records them (`PPOHParams`' fields), else the
+    # farm's defaults (SB3's, with the paper's learning rate).
+    hp = {**_FARM_DEFAULTS, **{k: v for k, v in (hparams or {}).items() if k in _FARM_DEFAULTS and v is not None}}
     model = PPO(
-        "MlpPolicy", env, learning_rate=hp.get("learning_rate", 1e-3), gamma=hp.get("gamma", 0.99),
+        "MlpPolicy", env, **hp,
         policy_kwargs={"net_arch": {"pi": list(net["hidden_sizes"]), "vf": list(net["hidden_sizes"])},
                        "activation_fn": torch.nn.Tanh},
         device="cpu", verbose=0,

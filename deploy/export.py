@@ -168,8 +168,7 @@ def import_zip(zip_path: str | pathlib.Path, out_dir: str | pathlib.Path, env: s
         "env_overrides": env_overrides if env_overrides is not None else source.get("env_overrides", {}),
         "dr_ranges": source.get("dr_ranges"),
         "sweep": f"import:{zip_path.name}", "run": 0, "seed": None,
-        "hparams": {"learning_rate": float(model.learning_rate) if not callable(model.learning_rate) else None,
-                    "gamma": float(model.gamma)},
+        "hparams": convert.sb3_hparams(model),
         "env_steps": int(model.num_timesteps), "ep_rew_mean": None, "failed": False,
         "imported_from": str(zip_path), "source_sha256": convert.file_sha256(zip_path),
     }

@@ -15,6 +15,9 @@ from bottlefarm.train import networks, results
 
 ENV = "unscrew"
 OVERRIDES = {"mode": "kinematic"}
+# Every PPOHParams field, none at its default: the zip's PPO must carry the run's maths.
+HPARAMS = {"learning_rate": 3e-4, "gamma": 0.9, "gae_lambda": 0.8, "clip_range": 0.1, "ent_coef": 0.01,
+           "vf_coef": 0.4, "max_grad_norm": 0.7}
 
 
 def _constant_opening_params(seed=0):
@@ -33,7 +36,7 @@ def _fake_sweep(tmp: pathlib.Path, params, run=0, reward=-10.0, failed=False):
         "network": {"obs_size": 24, "action_size": 2, "hidden_sizes": [64, 64], "activation": "tanh",
                     "log_std": np.asarray(params["log_std"]).tolist(), "action_low": -1.0, "action_high": 1.0},
         "env": ENV, "env_overrides": OVERRIDES, "dr_ranges": {"pitch_m_per_rad": [4e-4, 4e-4]},
-        "sweep": "fake", "run": run, "seed": 0, "hparams": {"learning_rate": 1e-3, "gamma": 0.99},
+        "sweep": "fake", "run": run, "seed": 0, "hparams": HPARAMS,
         "n_updates": 3, "env_steps": 6144, "ep_rew_mean": reward, "failed": failed,
     }
     folder = tmp / "checkpoints" / f"run_{run:03d}"
@@ -65,6 +68,22 @@ def test_best_run_selected_and_verified(deployed):
     d = info["verification_max_abs_diff"]
     assert d["n_observations"] > 10_000
     assert d["action"] < 1e-5 and d["value"] < 1e-5 and d["log_std"] < 1e-5
+    from stable_baselines3 import PPO
+
+    model = PPO.load(out)
+    assert model.gamma == 0.9 and model.gae_lambda == 0.8 and model.ent_coef == 0.01
+    assert model.vf_coef == 0.4 and model.max_grad_norm == 0.7 and model.clip_range(1.0) == 0.1
+    assert model.learning_rate == 3e-4
+
+
+def test_sb3_fallbacks_are_the_farms_defaults():
+    """A checkpoint without `hparams` deploys with the farm's PPO defaults, for every traced field."""
+    import dataclasses
+
+    from bottlefarm.train.config import PPOConfig, PPOHParams
+
+    assert set(convert._FARM_DEFAULTS) == {f.name for f in dataclasses.fields(PPOHParams)} == set(HPARAMS)
+    assert convert._FARM_DEFAULTS == {k: getattr(PPOConfig(), k) for k in convert._FARM_DEFAULTS}
 
 
 @pytest.mark.slow
@@ -128,6 +147,7 @@ def test_import_roundtrip(deployed, tmp_path):
     folder = export.import_zip(out, tmp_path / "imported")
     params, meta = results.load_run_checkpoint(folder)
     assert meta["env"] == ENV and meta["imported_from"].endswith("policy.zip")
+    assert meta["hparams"] == pytest.approx(HPARAMS)  # the zip's PPO maths, back in the checkpoint
     again = export.deploy_run(tmp_path / "imported", tmp_path / "again.zip")
     assert again["verification_max_abs_diff"]["action"] < 1e-5
     sd_a = convert.sb3_state_dict(__import__("stable_baselines3").PPO.load(out))

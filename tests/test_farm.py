@@ -64,6 +64,8 @@ def test_vmapped_training_improves_reward(sweeps):
     assert meta["network"]["obs_size"] == 24 and meta["network"]["activation"] == "tanh"
     assert meta["env"] == "unscrew" and meta["env_overrides"] == {"mode": "kinematic"}
     assert meta["env_steps"] == 6144 and meta["sweep"] == "quick" and "dr_ranges" in meta
+    assert meta["hparams"] == {k: pytest.approx(v[2]) for k, v in config(a).run_hparams().items()}
+    assert set(meta["hparams"]) >= {"gamma", "gae_lambda", "clip_range", "vf_coef", "max_grad_norm"}
     assert params["mlp_extractor"]["policy_net"]["0"]["kernel"].shape == (24, 64)
     _, best = results.load_run_checkpoint(a / "checkpoints/run_002", "best")
     assert best["ep_rew_mean"] >= reward[2, 1::2].max() - 1e-4  # best over chunk ends

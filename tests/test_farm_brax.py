@@ -36,6 +36,13 @@ def test_brax_kwargs_keep_samples_per_update(name):
     assert (kw["learning_rate"], kw["discounting"]) == (1e-3, 0.99)
 
 
+def test_brax_trains_run_0_with_its_own_hparams():
+    cfg = sweep.load_sweep(ROOT / "configs/quick.yaml", ["n_runs=2", "learning_rates=[3.0e-4, 1.0e-3]",
+                                                         "ent_coefs=[0.01, 0.0]"])
+    kw = brax_ppo.brax_kwargs(cfg)
+    assert (kw["learning_rate"], kw["entropy_cost"]) == (3e-4, 0.01)
+
+
 @pytest.mark.slow
 def test_brax_trains_kinematic_env(tmp_path):
     cfg = sweep.load_sweep(ROOT / "configs/quick.yaml",

@@ -57,7 +57,9 @@ def test_set_overrides_nested_keys_and_lists():
     assert cfg.n_runs == 2 and cfg.ppo.n_envs == 4 and cfg.ppo.n_steps == 64
     assert cfg.learning_rates == (1e-3, 3e-4)
     assert cfg.env_overrides == {"mode": "kinematic", "max_episode_steps": 50}
-    assert cfg.run_hparams() == {"learning_rate": [1e-3, 3e-4], "ent_coef": [0.0, 0.0]}
+    hp = cfg.run_hparams()  # every traced field, the per-run ones from their lists
+    assert hp["learning_rate"] == [1e-3, 3e-4] and hp["ent_coef"] == [0.0, 0.0]
+    assert hp["gamma"] == [0.99, 0.99] and hp["gae_lambda"] == [0.95, 0.95] and len(hp) == 7
     assert cfg.out_dir == pathlib.Path("results/quick")
 
 

@@ -65,8 +65,9 @@ def keep_metrics(env: Any) -> Any:
 
 
 def brax_kwargs(cfg: SweepConfig) -> dict[str, Any]:
-    """Brax `ppo.train` arguments equivalent to the sweep's PPO config (see module docstring)."""
-    p = cfg.ppo
+    """Brax `ppo.train` arguments equivalent to the sweep's PPO config (see module docstring), with
+    run 0's learning rate and entropy coefficient (Brax trains run 0 alone)."""
+    p, hp = cfg.ppo, cfg.run_hparams()
     # Brax: one update = batch_size * num_minibatches unrolls of unroll_length steps; a
     # minibatch is batch_size unrolls. SB3's minibatch of `p.batch_size` samples is then
     # p.batch_size / unroll_length unrolls, with unroll_length = gcd(n_steps, p.batch_size).
@@ -80,8 +81,8 @@ def brax_kwargs(cfg: SweepConfig) -> dict[str, Any]:
         num_timesteps=cfg.total_timesteps, num_envs=p.n_envs, unroll_length=unroll,
         batch_size=unrolls_per_minibatch,
         num_minibatches=p.n_minibatches, num_updates_per_batch=p.n_epochs,
-        learning_rate=p.learning_rate, discounting=p.gamma, gae_lambda=p.gae_lambda,
-        clipping_epsilon=p.clip_range, entropy_cost=p.ent_coef, vf_loss_coefficient=p.vf_coef,
+        learning_rate=hp["learning_rate"][0], discounting=p.gamma, gae_lambda=p.gae_lambda,
+        clipping_epsilon=p.clip_range, entropy_cost=hp["ent_coef"][0], vf_loss_coefficient=p.vf_coef,
         max_grad_norm=p.max_grad_norm, normalize_advantage=p.normalize_advantage,
         episode_length=int(dict(task_overrides(cfg)).get("max_episode_steps", 100)),
         seed=cfg.seed, num_evals=2, normalize_observations=True,

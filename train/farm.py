@@ -108,9 +108,7 @@ class Farm:
         has no per-run env ranges); padding slots copy the last run; on host."""
         index = self.slot_runs()
         keys = _slot_keys(jax.random.PRNGKey(self.cfg.seed), index)  # fold_in(seed key, run)
-        columns = {f.name: np.full(self.n_slots, getattr(self.cfg.ppo, f.name), np.float32)
-                   for f in dataclasses.fields(PPOHParams)}
-        columns.update({name: np.asarray(v, np.float32)[index] for name, v in self.cfg.run_hparams().items()})
+        columns = {name: np.asarray(v, np.float32)[index] for name, v in self.cfg.run_hparams().items()}
         return keys, PPOHParams(**columns), self.run_env_params(index)
 
     def run_env_params(self, index: np.ndarray) -> Any:

@@ -117,11 +117,13 @@ class SweepConfig:
         return pathlib.Path(self.out or f"results/{self.name}")
 
     def run_hparams(self) -> dict[str, list[float]]:
-        """Per-run values of the traced hyperparameters that vary: {field: [n_runs floats]}."""
-        return {
-            "learning_rate": list(self.learning_rates or [self.ppo.learning_rate] * self.n_runs),
-            "ent_coef": list(self.ent_coefs or [self.ppo.ent_coef] * self.n_runs),
-        }
+        """Per-run values of every traced hyperparameter (`PPOHParams`' fields): {field: [n_runs
+        floats]}; `learning_rates` and `ent_coefs` where the sweep sets them, else `ppo`'s."""
+        from bottlefarm.train.config import PPOHParams
+
+        per_run = {"learning_rate": self.learning_rates, "ent_coef": self.ent_coefs}
+        return {f.name: list(per_run.get(f.name) or [getattr(self.ppo, f.name)] * self.n_runs)
+                for f in dataclasses.fields(PPOHParams)}
 
     def to_dict(self) -> dict[str, Any]:
         """Plain YAML-able dict of every field (tuples as lists)."""
