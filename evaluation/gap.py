@@ -246,7 +246,7 @@ def run_gap(policy: str | pathlib.Path | policies.LoadedPolicy, runs: int = DEFA
     pol = policy if isinstance(policy, policies.LoadedPolicy) else policies.load_policy(policy)
     env_name = sim_env or pol.env
     if sim_overrides is None:  # the training env's overrides, unless another env was named
-        sim_overrides = pol.env_overrides if env_name == pol.env else {}
+        sim_overrides = pol.training_overrides() if env_name == pol.env else {}
     overrides = dict(sim_overrides)
     t0 = time.perf_counter()
     sim = sim_curves(pol.params, env_name, overrides, runs, seed, batched=sim_batched)

@@ -157,7 +157,7 @@ def _training_ranges(pol) -> dict[str, tuple[float, float]]:
     """The policy's training range of each axis (a point where it trained without DR)."""
     from bottlefarm.mjx_env import task
 
-    cfg = task.make_task_config(**dict(pol.env_overrides))
+    cfg = task.make_task_config(**pol.training_overrides())
     thread = pol.env == "unscrew_thread"
     return {
         "pitch_mm_per_turn": tuple(p / MM_PER_TURN_TO_M_PER_RAD for p in cfg.pitch_range_m_per_rad)

@@ -23,6 +23,15 @@ class LoadedPolicy:
     env_overrides: dict  # TaskConfig overrides of the training env
     source: dict  # where it came from (path, kind, run, sha256), JSON-ready
 
+    def training_overrides(self) -> dict:
+        """The TaskConfig overrides of the env this policy's run trained in: the sweep's
+        `env_overrides` with the run's own DR ranges and noise stds over them (`source`'s
+        `dr_ranges`, where the sweep set per-run ones)."""
+        from bottlefarm.mjx_env import task  # pure Python: no JAX import
+
+        own = {k: v for k, v in (self.source.get("dr_ranges") or {}).items() if k in task.DR_FIELDS}
+        return {**self.env_overrides, **own}
+
 
 def load_policy(path: str | pathlib.Path) -> LoadedPolicy:
     """Load a farm checkpoint folder, a sweep folder (best run) or an SB3 zip into both forms."""

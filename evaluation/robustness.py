@@ -151,7 +151,7 @@ def _training_box(pol: policies.LoadedPolicy) -> dict[str, list[float]] | None:
         return None
     from bottlefarm.mjx_env import task
 
-    cfg = task.make_task_config(**{k: v for k, v in pol.env_overrides.items()})
+    cfg = task.make_task_config(**pol.training_overrides())
     return {"pitch_mm_per_turn": [p / MM_PER_TURN_TO_M_PER_RAD for p in cfg.pitch_range_m_per_rad],
             "friction_nm": list(cfg.friction_range_nm)}
 

@@ -42,6 +42,26 @@ def test_cells_vary_two_axes_each_and_reach_outside_training():
     assert not heldout._outside_every_range(heldout.Cell("x", (0, 0), dict(heldout.NOMINAL)), {"dr": dr})
 
 
+def test_training_ranges_are_the_runs_own():
+    """A run trained with per-run ranges (its checkpoint's `dr_ranges`) is judged against those,
+    not the sweep's `env_overrides`; keys that are no TaskConfig DR field are left out."""
+    from bottlefarm.evaluation import policies, robustness
+
+    own = {"pitch_range_m_per_rad": [5.0e-4, 5.5e-4], "friction_range_nm": [0.5, 0.6],
+           "servo_kp_scale_range": [0.6, 1.2], "latency_steps_range": [1, 2], "pitch_m_per_rad": [1.0, 1.0]}
+    pol = policies.LoadedPolicy(params=None, sb3=None, env="unscrew_thread",
+                                env_overrides={"friction_range_nm": [0.1, 0.2], "max_episode_steps": 50},
+                                source={"dr_ranges": own})
+    fields = {k: v for k, v in own.items() if k != "pitch_m_per_rad"}
+    assert pol.training_overrides() == {"max_episode_steps": 50, **fields}
+    ranges = heldout._training_ranges(pol)
+    mm = [p / heldout.MM_PER_TURN_TO_M_PER_RAD for p in own["pitch_range_m_per_rad"]]
+    assert ranges["pitch_mm_per_turn"] == pytest.approx(mm) and ranges["friction_nm"] == (0.5, 0.6)
+    assert ranges["latency_steps"] == (1.0, 2.0) and ranges["servo_gain_scale"] == (0.6, 1.2)
+    box = robustness._training_box(pol)
+    assert box["pitch_mm_per_turn"] == pytest.approx(mm) and box["friction_nm"] == [0.5, 0.6]
+
+
 @pytest.fixture(scope="module")
 def opening_zip(tmp_path_factory):
     path = tmp_path_factory.mktemp("heldout") / "policy.zip"
