@@ -231,9 +231,10 @@ def run_gap(policy: str | pathlib.Path | policies.LoadedPolicy, runs: int = DEFA
     """Run the policy in its training sim and in the "real" stand-in, compare, write fig11.png and
     gap.json under `out_dir` (None: write nothing). Returns gap.json's content.
 
-    `realism`: default `RealismConfig()`; `RealismConfig.off()` for none. `sim_env`/`sim_overrides`
-    replace the training env from the policy's metadata (another `sim_env` alone starts from no
-    overrides). `real_time_limit_s`: default the sim
+    `realism`: default `RealismConfig()`; `RealismConfig.off()` for none. The sim side steps the
+    policy's training env with its run's overrides (`LoadedPolicy.training_overrides`), or
+    `sim_env` from no overrides; `sim_overrides` (TaskConfig fields) go over either, and a
+    combination the scene cannot run is a `UserError`. `real_time_limit_s`: default the sim
     episode's length (`max_episode_steps` control steps), so both get the same horizon.
     `sim_batched`: `(env, reset, step, width)` to reuse a compiled MJX env (its env is then used).
     """
@@ -245,9 +246,16 @@ def run_gap(policy: str | pathlib.Path | policies.LoadedPolicy, runs: int = DEFA
     realism = RealismConfig() if realism is None else realism
     pol = policy if isinstance(policy, policies.LoadedPolicy) else policies.load_policy(policy)
     env_name = sim_env or pol.env
-    if sim_overrides is None:  # the training env's overrides, unless another env was named
-        sim_overrides = pol.training_overrides() if env_name == pol.env else {}
-    overrides = dict(sim_overrides)
+    base = pol.training_overrides() if env_name == pol.env else {}
+    overrides = {**base, **(sim_overrides or {})}
+    if sim_batched is None:
+        from bottlefarm.mjx_env import task
+
+        try:  # before the sim compiles
+            task.check_scene(env_name, task.make_task_config(**overrides))
+        except (TypeError, ValueError) as e:
+            raise UserError(f"the sim side's env {env_name!r} with {overrides} cannot run: {e} "
+                            f"(--sim-env, --sim-set)") from None
     t0 = time.perf_counter()
     sim = sim_curves(pol.params, env_name, overrides, runs, seed, batched=sim_batched)
     t_sim = time.perf_counter() - t0
@@ -315,7 +323,8 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     p.add_argument("--no-realism", action="store_true", help="start from RealismConfig.off() instead of the defaults")
     p.add_argument("--sim-env", default=None,
                    help=f"MJX env instead of the policy's training env ({', '.join(ENV_NAMES)})")
-    p.add_argument("--sim-set", action="append", metavar="KEY=VALUE", help="TaskConfig override of the sim env")
+    p.add_argument("--sim-set", action="append", metavar="KEY=VALUE",
+                   help="TaskConfig override of the sim env, over the policy's training env (repeatable)")
     p.add_argument("--real-time-limit-s", type=float, default=None,
                    help="time limit of a real-side unscrew, s (default: the sim episode's length)")
     return p

@@ -115,6 +115,23 @@ def test_real_loop_gap_is_zero_for_same_seed_and_large_when_mismatched(opening):
     assert all(abs(x[8]) < 0.02 for x in c.angles)
 
 
+def test_sim_set_goes_over_the_training_env_and_bad_scenes_are_refused(opening, monkeypatch):
+    pol = dataclasses.replace(opening[0], env="unscrew", env_overrides={"mode": "kinematic"}, source={})
+    seen = []
+
+    def stop(params, env_name, overrides, *args, **kwargs):
+        seen.append((env_name, overrides))
+        raise KeyboardInterrupt  # the sim side is not run here
+
+    monkeypatch.setattr(gap, "sim_curves", stop)
+    with pytest.raises(KeyboardInterrupt):
+        gap.run_gap(pol, runs=1, out_dir=None, sim_overrides={"obs_noise": 0.0})
+    assert seen == [("unscrew", {"mode": "kinematic", "obs_noise": 0.0})]
+    with pytest.raises(gap.UserError, match="'unscrew_thread'.*kinematic mode has no dynamics"):
+        gap.run_gap(pol, runs=1, out_dir=None, sim_env="unscrew_thread", sim_overrides={"mode": "kinematic"})
+    assert len(seen) == 1  # refused before the sim side
+
+
 def test_run_gap_writes_fig11_and_json(opening, kin_env, tmp_path):
     """Fig. 11 under every imperfection but the held-out cap friction: at the nominal friction the
     opening policy must reach pi in the "real" stand-in. (Under the held-out 0.6-0.8 N*m a dry cap
