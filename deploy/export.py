@@ -157,10 +157,16 @@ def deploy_run(sweep_dir: str | pathlib.Path, out: str | pathlib.Path, run: int 
 
 def import_zip(zip_path: str | pathlib.Path, out_dir: str | pathlib.Path, env: str | None = None,
                env_overrides: dict[str, Any] | None = None) -> pathlib.Path:
-    """SB3 PPO zip (same architecture) -> farm checkpoint folder `out_dir/checkpoints/run_000`."""
+    """SB3 PPO zip (same architecture) -> farm checkpoint folder `out_dir/checkpoints/run_000`.
+    An `out_dir` that already holds a sweep or an import (checkpoints, metrics) is refused: its
+    run 0 would be replaced under the other runs' metrics and best checkpoints."""
     from bottlefarm.train import networks, results
 
-    zip_path = pathlib.Path(zip_path)
+    zip_path, out_dir = pathlib.Path(zip_path), pathlib.Path(out_dir)
+    held = [name for name in ("checkpoints", "metrics.csv", "status.json") if (out_dir / name).exists()]
+    if held:
+        raise convert.CheckpointError(f"{out_dir} already holds {', '.join(held)} (a sweep or an earlier import); "
+                                      f"importing would replace its run 0: pass another --out")
     model, net, sd, source = convert.load_sb3_zip(zip_path)
     meta = {
         "network": net,

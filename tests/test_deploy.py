@@ -148,6 +148,8 @@ def test_import_roundtrip(deployed, tmp_path):
     params, meta = results.load_run_checkpoint(folder)
     assert meta["env"] == ENV and meta["imported_from"].endswith("policy.zip")
     assert meta["hparams"] == pytest.approx(HPARAMS)  # the zip's PPO maths, back in the checkpoint
+    with pytest.raises(convert.CheckpointError, match="already holds checkpoints"):
+        export.import_zip(out, tmp_path / "imported")  # an import never replaces a sweep's run 0
     again = export.deploy_run(tmp_path / "imported", tmp_path / "again.zip")
     assert again["verification_max_abs_diff"]["action"] < 1e-5
     sd_a = convert.sb3_state_dict(__import__("stable_baselines3").PPO.load(out))
