@@ -206,7 +206,9 @@ def test_plot_and_compare_write_files(sweeps, tmp_path, capsys):
     text = capsys.readouterr().out
     assert "across sweeps" in text and "best_checkpoint" in text
     assert cmp_png.stat().st_size > 10_000
-    summary = json.loads((tmp_path / "compare_summary.json").read_text())
+    def no_nan(constant):
+        raise AssertionError(f"compare_summary.json holds {constant}: not strict JSON")
+    summary = json.loads((tmp_path / "compare_summary.json").read_text(), parse_constant=no_nan)
     assert [s["failed"] for s in summary] == [0, 1]
     assert summary[0]["best_run"] in range(4) and summary[0]["final_reward_mean"] > -200
 

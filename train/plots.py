@@ -305,7 +305,9 @@ def compare(folders: Sequence[str | pathlib.Path], out: str | pathlib.Path = "co
     csv_path = out.with_suffix(".csv")
     _write_csv(csv_path, [r for _, rows in tables for r in rows])
     summary_path = out.with_name(out.stem + "_summary.json")
-    summary_path.write_text(json.dumps(summary, indent=2))
+    # Strict JSON: a mean over no run (NaN) is null.
+    summary_path.write_text(json.dumps([{k: None if isinstance(v, float) and not np.isfinite(v) else v
+                                         for k, v in row.items()} for row in summary], indent=2))
     return "\n".join(lines), [out, csv_path, summary_path]
 
 
