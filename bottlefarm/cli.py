@@ -153,7 +153,11 @@ def _pipeline(args: argparse.Namespace) -> int:
 
     cfg = run.PipelineConfig(runs=args.runs, seed=args.seed, out_dir=args.out, rrd=not args.no_rrd,
                              spawn=args.spawn)
-    t = run.run_pipeline(args.policy, cfg)
+    try:
+        t = run.run_pipeline(args.policy, cfg)
+    except run.PipelineInterrupted as e:  # the finished runs' table is on disk
+        print(f"bottlefarm pipeline: {e}", file=sys.stderr)
+        return 130  # 128 + SIGINT, as a shell reports a command Ctrl-C ended
     print(f"wrote {args.out}/table1.md, {args.out}/table1.json" + ("" if args.no_rrd else f", {args.out}/run_*.rrd"))
     return 0 if t["successes"] == t["runs"] else 1
 

@@ -3,7 +3,8 @@
 `bottlefarm pipeline --policy policy.zip --runs 10` runs it on CPU MuJoCo with randomized bottle
 placements, one `.rrd` per run, and writes `table1.md` / `table1.json` beside the paper's
 numbers. A failed stage (perception error, no IK, planning timeout, slipped grasp, policy not
-converging) fails that run only, with its reason; the next run starts from a clean scene.
+converging) fails that run only, with its reason; the next run starts from a clean scene. The table
+is rewritten after every run, so a crash or Ctrl-C keeps the finished runs' (`complete` false).
 Simulated time of "obtain positions" is the wall time the robot waits for perception.
 """
 
@@ -12,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
 import pathlib
 import time
 from typing import Any
@@ -42,6 +44,10 @@ TABLE_Y_RANGE_M = (-C.TABLE_SIZE_M[1] / 2, C.TABLE_SIZE_M[1] / 2)
 
 class PipelineConfigError(UserError, ValueError):
     """A pipeline setting out of range; the message names it (and its command-line option)."""
+
+
+class PipelineInterrupted(KeyboardInterrupt):
+    """Ctrl-C during the runs; the message says how many finished and where their Table 1 is."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -234,7 +240,8 @@ def table1_markdown(t: dict[str, Any]) -> str:
     def fmt(m, s):
         return "-" if m is None else f"{m:.1f} ± {s:.1f}"
 
-    lines = [f"Table 1 (CPU MuJoCo full task): {t['successes']}/{t['runs']} successes", "",
+    partial = "" if t.get("complete", True) else f" ({t['runs']} of {t['runs_requested']} runs finished)"
+    lines = [f"Table 1 (CPU MuJoCo full task): {t['successes']}/{t['runs']} successes{partial}", "",
              "| sub-task | sim time (s) | wall time (s) | paper, real robot (s) |", "|---|---|---|---|"]
     for stage, row in t["stages"].items():
         wall = "-" if row["wall_mean_s"] is None else f"{row['wall_mean_s']:.1f}"
@@ -247,9 +254,28 @@ def table1_markdown(t: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _write_text_atomic(path: pathlib.Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def write_table1(out: pathlib.Path, records: list[dict[str, Any]], runs: int, policy_path: str) -> dict[str, Any]:
+    """`table1(records)` with the policy, `runs_requested` and `complete` (all of them done), written
+    atomically to `out`/table1.json and table1.md."""
+    t = table1(records)
+    t["policy"] = str(policy_path)
+    t["runs_requested"], t["complete"] = runs, len(records) == runs
+    _write_text_atomic(out / "table1.json", json.dumps(t, indent=2, default=float))
+    _write_text_atomic(out / "table1.md", table1_markdown(t))
+    return t
+
+
 def run_pipeline(policy_path: str, cfg: PipelineConfig = PipelineConfig(), progress=print) -> dict[str, Any]:
     """All `cfg.runs` full tasks, one planning server for them all (started first, so its OMPL
-    import and scene compile overlap the policy load; ended when the runs end, also on errors)."""
+    import and scene compile overlap the policy load; ended when the runs end, also on errors).
+    Table 1 is rewritten after each run (first with none, replacing an earlier run's); Ctrl-C raises
+    `PipelineInterrupted`, which names the runs finished and their table."""
     out = pathlib.Path(cfg.out_dir)
     records = []
     planning.start_server()
@@ -261,19 +287,20 @@ def run_pipeline(policy_path: str, cfg: PipelineConfig = PipelineConfig(), progr
             path.unlink()
         if stale:
             progress(f"removed {len(stale)} recordings of an earlier pipeline run in {out}")
+        t = write_table1(out, records, cfg.runs, policy_path)
         for k, xy in enumerate(placements(cfg)):
             rrd = out / f"run_{k:02d}.rrd" if cfg.rrd else None
             rec = run_once(policy, xy, rrd, cfg.spawn)
             rec["rrd"] = None if rrd is None else str(rrd)
             records.append(rec)
+            t = write_table1(out, records, cfg.runs, policy_path)
             status = "ok" if rec["success"] else f"FAILED at {rec['failed_stage']}: {rec['failure']}"
             progress(f"run {k + 1}/{cfg.runs} bottle at {np.round(xy, 3).tolist()}: {status} "
                      f"(sim {rec['sim_s']['total']:.1f} s, wall {rec['wall_s']['total']:.1f} s)")
+    except KeyboardInterrupt:
+        table = f"; their Table 1: {out / 'table1.md'}, {out / 'table1.json'}" if records else ""
+        raise PipelineInterrupted(f"interrupted: {len(records)} of {cfg.runs} runs finished{table}") from None
     finally:
         planning.shutdown_server()
-    t = table1(records)
-    t["policy"] = str(policy_path)
-    (out / "table1.json").write_text(json.dumps(t, indent=2, default=float))
-    (out / "table1.md").write_text(table1_markdown(t))
     progress(table1_markdown(t))
     return t
