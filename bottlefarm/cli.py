@@ -151,6 +151,8 @@ def _deploy(args: argparse.Namespace) -> int:
 def _pipeline(args: argparse.Namespace) -> int:
     from bottlefarm.pipeline import run
 
+    if args.spawn and args.no_rrd:
+        raise UserError("--spawn opens a rerun viewer on the runs' recordings, which --no-rrd turns off; drop one")
     cfg = run.PipelineConfig(runs=args.runs, seed=args.seed, out_dir=args.out, rrd=not args.no_rrd,
                              spawn=args.spawn)
     try:
