@@ -237,11 +237,14 @@ def run_grid(policies_by_label: Mapping[str, str | pathlib.Path | policies.Loade
     if P.ndim != 1 or F.ndim != 1 or (P <= 0).any() or (F < 0).any():
         raise ValueError(f"grid pitches {P.tolist()} (mm/turn, > 0) and frictions {F.tolist()} (N*m, >= 0): "
                          f"need 1-D lists")
+    if side not in SIDES:
+        raise ValueError(f"grid side={side!r}: expected one of {SIDES}")
+    if side == "real" and (batch_size is not None or batched is not None or env_overrides is not None):
+        raise ValueError("grid side='real' steps the CPU full task one episode at a time: batch_size, batched "
+                         "and env_overrides (--batch-size) apply to the MJX sim side only")
     pitch, fric, cell = world_table(P, F, episodes)
     loaded = {label: src if isinstance(src, policies.LoadedPolicy) else policies.load_policy(src)
               for label, src in policies_by_label.items()}  # fail on a bad path before the compile
-    if side not in SIDES:
-        raise ValueError(f"grid side={side!r}: expected one of {SIDES}")
     t0 = time.perf_counter()
     res: dict[str, Any] = {
         "pitches_mm_per_turn": P.tolist(), "frictions_nm": F.tolist(), "episodes_per_cell": episodes,
@@ -255,8 +258,9 @@ def run_grid(policies_by_label: Mapping[str, str | pathlib.Path | policies.Loade
     else:
         from bottlefarm.evaluation.realism import RealismConfig
 
-        res |= {"env": "CPU full-task unscrew stage", "realism": RealismConfig().to_dict(),
-                "max_episode_steps": REAL_STEP_LIMIT}
+        # The default realism with each cell's own pitch and friction (`real_grid_episodes`).
+        realism = RealismConfig().to_dict() | {"pitch_ranges_mm_per_turn": "per cell", "friction_range_nm": "per cell"}
+        res |= {"env": "CPU full-task unscrew stage", "realism": realism, "max_episode_steps": REAL_STEP_LIMIT}
     for label, pol in loaded.items():
         t1 = time.perf_counter()
         if side == "sim":
@@ -335,6 +339,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     for option, (lo, hi) in (("--pitch-range", args.pitch_range), ("--friction-range", args.friction_range)):
         if not 0 < lo <= hi:
             raise UserError(f"{option} {lo:g} {hi:g}: need 0 < LOW <= HIGH")
+    if args.side == "real" and args.batch_size is not None:
+        raise UserError("--batch-size sets the MJX sim side's worlds per step; --side real runs the CPU full task "
+                        "one episode at a time: drop --batch-size")
     P, F = grid_axes(tuple(args.pitch_range), tuple(args.friction_range), args.pitches, args.frictions)
     try:
         res = run_grid(pols, P, F, args.out, episodes=args.episodes, seed=args.seed, batch_size=args.batch_size,

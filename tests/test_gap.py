@@ -204,5 +204,9 @@ def test_real_side_grid_applies_each_cell_and_writes_its_own_files(opening, tmp_
     res = robustness.run_grid({"zip": pol}, P, F, tmp_path, episodes=1, side="real")
     assert (tmp_path / "robustness_real.png").stat().st_size > 10_000 and not (tmp_path / "robustness.png").exists()
     assert np.array(res["policies"]["zip"]["success_rate"]).shape == (2, 1) and res["side"] == "real"
+    saved = json.loads((tmp_path / "robustness_real.json").read_text())
+    assert saved["realism"]["pitch_ranges_mm_per_turn"] == saved["realism"]["friction_range_nm"] == "per cell"
+    with pytest.raises(ValueError, match="sim side only"):
+        robustness.run_grid({"zip": pol}, P, F, None, side="real", batch_size=4)
     with pytest.raises(ValueError, match="side"):
         robustness.run_grid({"zip": pol}, P, F, None, side="both")
