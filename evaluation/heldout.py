@@ -15,10 +15,15 @@ grasp slipping), control steps until |pi - dtheta| < 0.05 rad, the final |pi - d
 dtheta passed pi + 0.05 rad before the stage ended (overshoot). Episode k of a cell uses the same
 seed for every policy (paired draws of the encoder offsets and F/T bias).
 
-Every finished episode is appended to `<out>/episodes.jsonl` at once, so an interrupted
-evaluation resumes where it stopped (`--resume`); `<out>/heldout.json` (per-cell metrics per
-policy, and the summary table), `<out>/heldout.md` (the table) and `<out>/heldout_<map>.png`
-(heatmaps, each policy's training range outlined) are written from the episodes.
+Every finished episode is appended to `<out>/episodes.jsonl` at once, with what determines it
+(the policy's sha256, the cell's conditions, its seed), so an interrupted evaluation resumes where
+it stopped (`--resume`). A resume reuses a logged episode only where this run would run it the
+same way, and refuses a log written under other options (another policy file, axis values,
+`--seed` or `--episodes`: episode k of cell n has seed `seed + n * episodes + k`), naming what
+differs; logged episodes of policies this run does not evaluate are left out. `<out>/heldout.json`
+(per-cell metrics per policy, and the summary table), `<out>/heldout.md` (the table) and
+`<out>/heldout_<map>.png` (heatmaps, each policy's training range outlined) are written from the
+episodes.
 
     bottlefarm gap --heldout --policy no_dr=results/paper_nominal --policy dr=results/paper \
         --policy full_dr=results/paper_full_dr --episodes 10 --out results/heldout
@@ -125,7 +130,7 @@ def _init_worker(sources: Mapping[str, str]) -> None:
     torch.set_num_threads(1)  # one episode per process: threads would only contend
     from bottlefarm.evaluation import policies
 
-    _WORKER["models"] = {label: policies.load_policy(path).sb3 for label, path in sources.items()}
+    _WORKER["policies"] = {label: policies.load_policy(path) for label, path in sources.items()}
     _WORKER["base"] = None
 
 
@@ -146,9 +151,11 @@ def _episode(label: str, cell: Cell, episode: int, seed: int) -> dict[str, Any]:
     mujoco.mj_copyData(d, m, handed)
     world = RealWorld(cell.realism(), seed)
     world.apply_to_model(m)
-    r = unscrew.run_unscrew(m, d, _WORKER["models"][label], unscrew.UnscrewConfig(), k_b_n=k_b_n, realism=world)
+    pol = _WORKER["policies"][label]
+    r = unscrew.run_unscrew(m, d, pol.sb3, unscrew.UnscrewConfig(), k_b_n=k_b_n, realism=world)
     return {"policy": label, "map": cell.map, "index": list(cell.index), "episode": episode, "seed": seed,
-            **episode_metrics(r), "wall_s": r.wall_time_s}
+            "policy_sha256": pol.source["sha256"], "conditions": cell.conditions, **episode_metrics(r),
+            "wall_s": r.wall_time_s}
 
 
 # --- aggregation and plots ------------------------------------------------------------------------
@@ -318,11 +325,47 @@ def _read_done(path: pathlib.Path) -> list[dict]:
     return out
 
 
+def _reusable(done: list[dict], plan: Mapping[tuple, tuple[Cell, int]], sha256: Mapping[str, str],
+              log: pathlib.Path) -> dict[tuple, dict]:
+    """The logged episodes this run plans, by (policy, map, cell index, episode), each checked to have
+    run under the policy file, conditions and seed this run gives it. A log written under other
+    options is refused, naming what differs; episodes this run does not plan are left out."""
+    keep: dict[tuple, dict] = {}
+    diffs: dict[str, str] = {}
+    for e in done:
+        if "policy_sha256" not in e or "conditions" not in e:
+            raise HeldoutError(f"--resume: {log} predates the record of each episode's policy sha256 and conditions, "
+                               "so its episodes cannot be checked against this run; drop --resume and choose "
+                               "another --out to start over")
+        key = (e["policy"], e["map"], tuple(e["index"]), e["episode"])
+        if key not in plan:
+            continue
+        cell, seed = plan[key]
+        where = f"{e['policy']}'s episode {e['episode']} of {cell.map} cell {cell.index}"
+        if e["policy_sha256"] != sha256[e["policy"]]:
+            diffs.setdefault(f"policy {e['policy']}", f"sha256 {e['policy_sha256'][:12]}… in the log, "
+                                                      f"{sha256[e['policy']][:12]}… now")
+        for axis, v in cell.conditions.items():
+            if e["conditions"].get(axis) != v:
+                diffs.setdefault(f"--{axis.replace('_', '-')}",
+                                 f"{e['conditions'].get(axis)} in the log, {v} now ({where})")
+        if e["seed"] != seed:
+            diffs.setdefault("the episode seeds (--seed, --episodes)", f"{e['seed']} in the log, {seed} now ({where})")
+        keep.setdefault(key, e)
+    if diffs:
+        raise HeldoutError(f"--resume: {log} was written under other options: "
+                           + "; ".join(f"{k}: {v}" for k, v in diffs.items())
+                           + "; resume with that run's options to finish it, or drop --resume and choose another "
+                             "--out to start over")
+    return keep
+
+
 def run_heldout(policies_by_label: Mapping[str, str | pathlib.Path], out_dir: str | pathlib.Path, *,
                 episodes: int = 10, axes: Mapping[str, Sequence[float]] = DEFAULT_AXES, seed: int = 0,
                 jobs: int | None = None, resume: bool = False, progress: bool = True) -> dict[str, Any]:
     """Run every policy over both maps (`episodes` per cell) in `jobs` processes (default: the
-    CPU count) and write the results under `out_dir` (see the module doc)."""
+    CPU count) and write the results under `out_dir` (see the module doc: `resume` reuses only the
+    logged episodes run as this run would run them, and refuses a log of other options)."""
     from bottlefarm.evaluation import policies
 
     if not policies_by_label:
@@ -352,10 +395,12 @@ def run_heldout(policies_by_label: Mapping[str, str | pathlib.Path], out_dir: st
     loaded = {label: policies.load_policy(path) for label, path in policies_by_label.items()}  # fail early
     ranges = {label: _training_ranges(p) for label, p in loaded.items()}
     out.mkdir(parents=True, exist_ok=True)
-    done = _read_done(log) if resume else []
-    have = {(e["policy"], e["map"], tuple(e["index"]), e["episode"]) for e in done}
-    todo = [(label, c, k, seed + n * episodes + k) for label in loaded for n, c in enumerate(cells)
-            for k in range(episodes) if (label, c.map, c.index, k) not in have]
+    plan = {(label, c.map, c.index, k): (c, seed + n * episodes + k) for label in loaded
+            for n, c in enumerate(cells) for k in range(episodes)}
+    have = _reusable(_read_done(log), plan, {label: p.source["sha256"] for label, p in loaded.items()},
+                     log) if resume else {}
+    done = list(have.values())
+    todo = [(key[0], c, key[3], s) for key, (c, s) in plan.items() if key not in have]
     jobs = max(1, min(jobs or os.cpu_count() or 1, len(todo) or 1))
     t0 = time.perf_counter()
     if todo:

@@ -75,6 +75,10 @@ def test_run_writes_files_resumes_and_refuses(opening_zip, tmp_path):
     res = heldout.run_heldout({"open": opening_zip}, tmp_path, episodes=1, axes=axes, jobs=1, progress=False)
     lines = (tmp_path / "episodes.jsonl").read_text().splitlines()
     assert len(lines) == 1 * 1 + 1 * 2  # pitch x friction: 1 cell; latency x servo: 2 cells
+    from bottlefarm.deploy.convert import file_sha256
+
+    e = max((json.loads(x) for x in lines), key=lambda e: e["seed"])  # what a resume checks, as the worker ran it
+    assert e["policy_sha256"] == file_sha256(opening_zip) and e["conditions"]["servo_gain_scale"] == 0.5
     # the nominal cell opens (the softer-servo cell may not: the point of the map)
     assert res["maps"]["latency_servo"]["policies"]["open"]["success_rate"][0][0] == 1.0
     assert res["maps"]["pitch_friction"]["policies"]["open"]["success_rate"] == [[1.0]]
@@ -93,6 +97,63 @@ def test_run_writes_files_resumes_and_refuses(opening_zip, tmp_path):
     again = heldout.run_heldout({"open": opening_zip}, tmp_path, episodes=1, axes=axes, jobs=1, resume=True,
                                 progress=False)
     assert again["summary"]["open"]["all_cells"]["episodes"] == 3
+
+
+_ONE = {"pitch_mm_per_turn": (2.7,), "friction_nm": (0.3,), "latency_steps": (0,), "servo_gain_scale": (1.0,)}
+
+
+def _write_log(path, sha256, episodes=1, axes=_ONE, seed=0, record=True):
+    """episodes.jsonl as `run_heldout` writes it for policy "open" (episode k of cell n: seed + n * episodes + k)."""
+    lines = []
+    for n, c in enumerate(heldout.make_cells(axes)):
+        for k in range(episodes):
+            e = {"policy": "open", "map": c.map, "index": list(c.index), "episode": k, "seed": seed + n * episodes + k,
+                 "success": True, "steps_to_goal": 20, "final_error_rad": 0.01, "slip_rad": 0.0, "overshoot": False,
+                 "failure_kind": None, "wall_s": 1.0}
+            lines.append(e | ({"policy_sha256": sha256, "conditions": c.conditions} if record else {}))
+    path.mkdir(parents=True, exist_ok=True)
+    (path / "episodes.jsonl").write_text("".join(json.dumps(e) + "\n" for e in lines))
+
+
+def test_resume_reuses_only_episodes_of_this_run(opening_zip, tmp_path):
+    """A log of this run's options is reused as it stands (nothing runs); its episodes beyond
+    --episodes and those of a policy this run does not evaluate are not counted."""
+    from bottlefarm.deploy.convert import file_sha256
+
+    _write_log(tmp_path, file_sha256(opening_zip))
+    log = tmp_path / "episodes.jsonl"
+    first = json.loads(log.read_text().splitlines()[0])
+    with log.open("a") as f:
+        f.write(json.dumps(first | {"episode": 1, "seed": 1, "success": False}) + "\n")
+        f.write(json.dumps(first | {"policy": "gone", "success": False}) + "\n")
+    before = log.read_text()
+    res = heldout.run_heldout({"open": opening_zip}, tmp_path, episodes=1, axes=_ONE, jobs=1, resume=True,
+                              progress=False)
+    assert log.read_text() == before
+    s = res["summary"]["open"]["all_cells"]
+    assert s["episodes"] == 2 and s["success_rate"] == 1.0 and list(res["summary"]) == ["open"]
+    assert json.loads((tmp_path / "heldout.json").read_text())["episodes_per_cell"] == 1
+
+
+@pytest.mark.parametrize("change, words", [
+    ({"axes": {**_ONE, "pitch_mm_per_turn": (4.5,)}}, r"--pitch-mm-per-turn: 2\.7 in the log, 4\.5 now"),
+    ({"axes": {**_ONE, "latency_steps": (3,)}}, r"--latency-steps: 0\.0 in the log, 3\.0 now"),
+    ({"seed": 7}, r"episode seeds \(--seed, --episodes\): 0 in the log, 7 now"),
+    ({"episodes": 2}, r"episode seeds \(--seed, --episodes\): 1 in the log, 2 now"),
+    ({"sha256": "0" * 64}, r"policy open: sha256 000000000000… in the log"),
+    ({"record": False}, "predates the record of each episode's policy sha256 and conditions"),
+])
+def test_resume_refuses_a_log_of_other_options(opening_zip, tmp_path, change, words):
+    from bottlefarm.deploy.convert import file_sha256
+
+    logged = {"sha256": change.pop("sha256", file_sha256(opening_zip)), "record": change.pop("record", True)}
+    _write_log(tmp_path, **logged)
+    before = (tmp_path / "episodes.jsonl").read_text()
+    run = {"episodes": 1, "axes": _ONE, "seed": 0} | change
+    with pytest.raises(heldout.HeldoutError, match=words) as e:
+        heldout.run_heldout({"open": opening_zip}, tmp_path, jobs=1, resume=True, progress=False, **run)
+    assert "drop --resume" in str(e.value) and "another --out" in str(e.value)
+    assert (tmp_path / "episodes.jsonl").read_text() == before and not (tmp_path / "heldout.json").exists()
 
 
 @pytest.mark.parametrize("kwargs, words", [
