@@ -4,9 +4,9 @@
 MJX model as its substeps step it (`physics_model`: sensors off) at `n_worlds` worlds (the width
 one farm program steps: slots x envs per run), from the env's reset pose with every actuator's
 target moving `CTRL_STEP` per control step (resting arms let the solver exit early, which would
-flatter the floor). The first call (compile and
-warm-up) is not timed; then `n_calls` control steps are. `floor(...)` turns it into the study's
-floor: physics steps / bare rate, and the ratio wall-clock / floor.
+flatter the floor). The first call (compile and warm-up) is not timed; then `n_calls` control
+steps are. `floor(...)` turns it into the study's floor: physics steps / bare rate, and the
+ratio wall-clock / floor.
 
 In kinematic mode the env runs no `mjx.step` at all (the arms jump to their IK targets), so
 its floor is what the dynamic env would need at least, and its ratio may be below 1.

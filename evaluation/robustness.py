@@ -339,9 +339,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     for option, (lo, hi) in (("--pitch-range", args.pitch_range), ("--friction-range", args.friction_range)):
         if not 0 < lo <= hi:
             raise UserError(f"{option} {lo:g} {hi:g}: need 0 < LOW <= HIGH")
-    if args.side == "real" and args.batch_size is not None:
-        raise UserError("--batch-size sets the MJX sim side's worlds per step; --side real runs the CPU full task "
-                        "one episode at a time: drop --batch-size")
     P, F = grid_axes(tuple(args.pitch_range), tuple(args.friction_range), args.pitches, args.frictions)
     try:
         res = run_grid(pols, P, F, args.out, episodes=args.episodes, seed=args.seed, batch_size=args.batch_size,

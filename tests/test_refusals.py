@@ -306,7 +306,7 @@ CASES = [
         (["gap", "--grid", "--policy", "none.zip", "--episodes", "0"], "--episodes 0: must be at least 1"),
         (["gap", "--grid", "--policy", "none.zip", "--batch-size", "0"], "--batch-size 0: must be at least 1"),
         (["gap", "--grid", "--policy", "none.zip", "--side", "real", "--batch-size", "8"],
-         "--batch-size sets the MJX sim side's .*--side real"),
+         r"side='real' .*\(--batch-size\) apply to the MJX sim side only"),
         (["gap", "--grid", "--policy", "none.zip", "--pitch-range", "3", "2"], "--pitch-range 3 2: need 0 < LOW"),
         (["gap", "--grid", "--policy", "none.zip", "--friction-range", "0", "1"], "--friction-range 0 1"),
     )],

@@ -30,7 +30,7 @@ import yaml
 from bottlefarm.common import kinds
 from bottlefarm.common.errors import UserError, describe_yaml_error
 from bottlefarm.mjx_env.task import ENV_NAMES  # the env names, without importing JAX
-from bottlefarm.train.config import PPOConfig
+from bottlefarm.train.config import PPOConfig, PPOHParams
 from bottlefarm.train.keyvalue import load_yaml
 
 
@@ -119,8 +119,6 @@ class SweepConfig:
     def run_hparams(self) -> dict[str, list[float]]:
         """Per-run values of every traced hyperparameter (`PPOHParams`' fields): {field: [n_runs
         floats]}; `learning_rates` and `ent_coefs` where the sweep sets them, else `ppo`'s."""
-        from bottlefarm.train.config import PPOHParams
-
         per_run = {"learning_rate": self.learning_rates, "ent_coef": self.ent_coefs}
         return {f.name: list(per_run.get(f.name) or [getattr(self.ppo, f.name)] * self.n_runs)
                 for f in dataclasses.fields(PPOHParams)}
