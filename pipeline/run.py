@@ -13,13 +13,13 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import os
 import pathlib
 import time
 from typing import Any
 
 from bottlefarm.assets.gl import default_mujoco_gl
 from bottlefarm.common.errors import UserError
+from bottlefarm.common.files import atomic_write_bytes
 
 default_mujoco_gl()  # before mujoco's import, which reads MUJOCO_GL
 
@@ -254,20 +254,14 @@ def table1_markdown(t: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _write_text_atomic(path: pathlib.Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
 def write_table1(out: pathlib.Path, records: list[dict[str, Any]], runs: int, policy_path: str) -> dict[str, Any]:
     """`table1(records)` with the policy, `runs_requested` and `complete` (all of them done), written
     atomically to `out`/table1.json and table1.md."""
     t = table1(records)
     t["policy"] = str(policy_path)
     t["runs_requested"], t["complete"] = runs, len(records) == runs
-    _write_text_atomic(out / "table1.json", json.dumps(t, indent=2, default=float))
-    _write_text_atomic(out / "table1.md", table1_markdown(t))
+    atomic_write_bytes(out / "table1.json", json.dumps(t, indent=2, default=float).encode())
+    atomic_write_bytes(out / "table1.md", table1_markdown(t).encode())
     return t
 
 

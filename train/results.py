@@ -26,21 +26,11 @@ import jax
 import numpy as np
 from flax import traverse_util
 
+from bottlefarm.common.files import atomic_write_bytes
+
 FIRST_COLUMNS = ("run", "update", "env_steps", "failed")
 # What `bottlefarm train --trainer brax` writes instead of metrics.csv and checkpoints/ (`train.brax_ppo`).
 BRAX_STATUS = "brax_status.json"
-
-
-def atomic_write_bytes(path: pathlib.Path, data: bytes) -> None:
-    """Write `data` to `path` via a temporary file and `os.replace` (atomic on POSIX)."""
-    path = pathlib.Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 def atomic_write_json(path: pathlib.Path, obj: Any) -> None:
