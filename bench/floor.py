@@ -34,15 +34,21 @@ def physics_model(env: Any) -> mjx.Model:
     return m.replace(opt=m.opt.replace(disableflags=m.opt.disableflags | mjx.DisableBit.SENSOR))
 
 
+def bare_data(env: Any, n_worlds: int, sharding: NamedSharding | None = None) -> mjx.Data:
+    """The env's reset pose as `n_worlds` worlds of `mjx.Data` (sharded over the leading axis
+    with `sharding`; None: one device): where the bare loop starts."""
+    one = jax.jit(env.reset)(jax.random.PRNGKey(0)).pipeline_state
+    put = (lambda x: jax.device_put(x, sharding)) if sharding is not None else jnp.asarray
+    return jax.tree_util.tree_map(lambda x: put(np.broadcast_to(np.asarray(x), (n_worlds, *np.shape(x)))), one)
+
+
 def bare_rate(env: Any, n_worlds: int, sharding: NamedSharding | None = None,
               n_calls: int = 5) -> dict[str, float]:
     """Bare `mjx.step` physics steps/s at `n_worlds` worlds, sharded like the farm's runs axis
     (`sharding`, leading axis; None: one device). Returns {"bare_rate_steps_per_s",
     "bare_compile_s", "bare_timed_s", "bare_calls"}."""
     model, n_sub = physics_model(env), env.cfg.n_substeps
-    one = jax.jit(env.reset)(jax.random.PRNGKey(0)).pipeline_state
-    put = (lambda x: jax.device_put(x, sharding)) if sharding is not None else jnp.asarray
-    data = jax.tree_util.tree_map(lambda x: put(np.broadcast_to(np.asarray(x), (n_worlds, *np.shape(x)))), one)
+    data = bare_data(env, n_worlds, sharding)
 
     def physics(d):
         d = d.replace(ctrl=d.ctrl + CTRL_STEP)

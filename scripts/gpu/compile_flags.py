@@ -61,7 +61,6 @@ def split_rate(env, pieces_stages: list[list[str]], n_worlds: int, n_calls: int 
     import jax
     import jax.numpy as jnp
     import mujoco
-    import numpy as np
     from mujoco import mjx
 
     from bottlefarm.bench import floor
@@ -79,8 +78,7 @@ def split_rate(env, pieces_stages: list[list[str]], n_worlds: int, n_calls: int 
         return run
 
     pieces = [piece(stages) for stages in pieces_stages]
-    one = jax.jit(env.reset)(jax.random.PRNGKey(0)).pipeline_state
-    data = jax.tree_util.tree_map(lambda x: jnp.asarray(np.broadcast_to(np.asarray(x), (n_worlds, *np.shape(x)))), one)
+    data = floor.bare_data(env, n_worlds)
     data = data.replace(ctrl=data.ctrl + floor.CTRL_STEP)
     t0 = time.perf_counter()
     with cf.ThreadPoolExecutor(len(pieces)) as pool:

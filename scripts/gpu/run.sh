@@ -139,7 +139,7 @@ for row in "$@"; do
     farm_paper_par16) flagged farm_paper_par16 --xla_gpu_force_compilation_parallelism=16 ;;
     farm_paper_cmdbuf) flagged farm_paper_cmdbuf --xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL ;;
     compile_flags)
-      timeout "$(limit compile_flags 420)" python3 scripts/gpu/compile_flags.py configs/paper.yaml \
+      timeout "$(limit compile_flags 560)" python3 scripts/gpu/compile_flags.py configs/paper.yaml \
         "$OUT/compile_flags_$CARD.json" "${SETS[@]}" 2>&1 | nowarp ;;
     profile_chunk)
       export BOTTLEFARM_JAX_CACHE=off
