@@ -77,10 +77,15 @@ def time_farm(cfg: SweepConfig) -> dict[str, Any]:
 
 def _floor(farm, env_steps: int, wall_s: float) -> dict[str, Any]:
     """The study's physics floor and ratio (`bench.floor`), bare `mjx.step` timed at the farm's
-    width (slots x envs per run) on its env's model, sharded over the runs' devices."""
+    width (slots x envs per run) on its env's model, sharded over the runs' devices. A kinematic
+    study steps no physics (the arms jump to their IK targets): 0 physics steps, and no floor
+    or ratio (None)."""
     from bottlefarm.bench import floor
 
     width = farm.n_slots * farm.cfg.ppo.n_envs
+    if getattr(farm.env.cfg, "mode", "dynamic") == "kinematic":
+        return {"physics_steps": 0, "bare_rate_steps_per_s": None, "floor_s": None, "ratio": None,
+                "n_substeps": 0, "bare_worlds": width}
     bare = floor.bare_rate(farm.env, width, farm.sharding)  # the 'runs' mesh over the leading axis
     return {**floor.floor(env_steps * farm.env.cfg.n_substeps, bare["bare_rate_steps_per_s"], wall_s),
             "n_substeps": farm.env.cfg.n_substeps, "bare_worlds": width,
@@ -197,9 +202,12 @@ def main(config: str = "configs/paper.yaml", sets: Sequence[str] = (), runs: int
     farm = train_farm(cfg) if results_out is not None else time_farm(cfg)
     print(f"  compile {farm['compile_s']:.1f}s, wall {farm['wall_s']:.1f}s, train "
           f"{farm['train_s']:.1f}s, {farm['env_steps_per_s']:.0f} env steps/s", flush=True)
-    print(f"  physics floor {farm['floor_s']:.2f}s ({farm['physics_steps']} physics steps at bare mjx.step "
-          f"{farm['bare_rate_steps_per_s']:.0f} steps/s, {farm['bare_worlds']} worlds); wall / floor "
-          f"{farm['ratio']:.1f}", flush=True)
+    if farm["floor_s"] is None:
+        print("  physics floor: none (kinematic: no physics steps)", flush=True)
+    else:
+        print(f"  physics floor {farm['floor_s']:.2f}s ({farm['physics_steps']} physics steps at bare mjx.step "
+              f"{farm['bare_rate_steps_per_s']:.0f} steps/s, {farm['bare_worlds']} worlds); wall / floor "
+              f"{farm['ratio']:.1f}", flush=True)
     result = {
         "benchmark": "farm", "config": str(config), "sets": sets, "sweep": cfg.to_dict(),
         "host": platform.node(), "date": datetime.date.today().isoformat(), "cpu_count": os.cpu_count(), "farm": farm,

@@ -41,13 +41,13 @@ def _num(v, fmt: str, unit: str = "") -> str:
 def _physics_steps(doc: dict) -> int:
     """The study's physics steps: env steps x physics steps per control step (none when kinematic)."""
     f = doc["farm"]
+    over = doc["sweep"].get("env_overrides") or {}
+    if over.get("mode") == "kinematic":
+        return 0
     if "physics_steps" in f:
         return f["physics_steps"]
     from bottlefarm.mjx_env.task import TaskConfig
 
-    over = doc["sweep"].get("env_overrides") or {}
-    if over.get("mode") == "kinematic":
-        return 0
     return f["env_steps"] * over.get("n_substeps", TaskConfig.n_substeps)
 
 
@@ -64,14 +64,18 @@ def rows(bench: pathlib.Path) -> list[str]:
             warm_s = None
             if warm_path is not None and warm_path.is_file():
                 warm_s = json.loads(warm_path.read_text())["farm"]["wall_s"]
-            rate = f.get("bare_rate_steps_per_s")
-            worlds = f" at {f['bare_worlds']:,} worlds" if "bare_worlds" in f else ""
+            physics = _physics_steps(doc)
+            # No physics, no floor: a kinematic study (a JSON that `bench farm` wrote before it
+            # knew this holds a floor timed as if the study stepped the dynamic mode's physics).
+            rate, floor_s, ratio = (f.get(k) if physics else None
+                                    for k in ("bare_rate_steps_per_s", "floor_s", "ratio"))
+            worlds = f" at {f['bare_worlds']:,} worlds" if physics and "bare_worlds" in f else ""
             jsons = f"`{path.name}`" + (f", `{warm_path.name}`" if warm_s is not None else "")
             out.append(
-                f"| {label} | {_physics_steps(doc) / 1e6:.1f} M "
+                f"| {label} | {physics / 1e6:.1f} M "
                 f"| {_num(rate and rate / 1e6, '.2f', ' M/s')}{worlds} "
-                f"| {_num(f.get('floor_s'), '.1f', ' s')} | **{f['wall_s']:.1f} s** | {_num(warm_s, '.1f', ' s')} "
-                f"| {_num(f.get('ratio'), '.2f', 'x')} | {_card(f['device'])} | {doc.get('date', '-')} | {jsons} |")
+                f"| {_num(floor_s, '.1f', ' s')} | **{f['wall_s']:.1f} s** | {_num(warm_s, '.1f', ' s')} "
+                f"| {_num(ratio, '.2f', 'x')} | {_card(f['device'])} | {doc.get('date', '-')} | {jsons} |")
     return out
 
 

@@ -230,13 +230,10 @@ def test_bench_farm_tiny(sweeps, tmp_path, monkeypatch):
     assert farm["env_steps_per_s"] > 0 and farm["compile_s"] >= 0
     assert 0 < farm["build_s"] < farm["init_s"]
     assert farm["init_program_s"] == pytest.approx(farm["init_s"] - farm["build_s"])
-    # The physics floor: the study's physics steps at bare mjx.step's rate, 4 runs x 8 envs wide.
-    assert farm["physics_steps"] == 4 * 2048 * farm["n_substeps"] and farm["n_substeps"] >= 1
-    assert farm["bare_worlds"] == 4 * 8
-    for key in ("bare_rate_steps_per_s", "floor_s", "ratio"):
-        assert np.isfinite(farm[key]) and farm[key] > 0, key
-    assert farm["floor_s"] == pytest.approx(farm["physics_steps"] / farm["bare_rate_steps_per_s"], rel=1e-12)
-    assert farm["ratio"] == pytest.approx(farm["wall_s"] / farm["floor_s"], rel=1e-12)
+    # The kinematic study steps no physics, so it has no physics floor (tests/test_bench_floor.py
+    # checks a dynamic study's), 4 runs x 8 envs wide.
+    assert farm["physics_steps"] == 0 and farm["n_substeps"] == 0 and farm["bare_worlds"] == 4 * 8
+    assert farm["floor_s"] is None and farm["ratio"] is None and farm["bare_rate_steps_per_s"] is None
     assert [r["env_steps"] for r in sb3["parallel"]["runs"]] == [64, 64]
     assert sb3["alone"]["env_steps_per_s"] > 0
     assert sb3["study_env_steps"] == 4 * 2048 and sb3["ten_million_steps_s_extrapolated"] > 0
