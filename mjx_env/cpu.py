@@ -181,7 +181,7 @@ class UnscrewSim:
             mujoco.mj_jacSite(self.model, d, jacp, jacr, a.grasp_site)
             J = np.concatenate([jacp, jacr])[:, a.dof]
             q = np.clip(q + T.dls_step(J, err, self.cfg.ik_damping), a.q_low, a.q_high)
-        singular = T.min_singular_value(J) < self.cfg.singular_threshold
+        singular = T.singular(J, self.cfg.singular_threshold)
         return q, bool(singular)
 
     def actuate(self, action: np.ndarray) -> np.ndarray:

@@ -108,13 +108,58 @@ def orientation_error(R_target, R, xp=np):
 
 
 def dls_step(J, err, damping, xp=np):
-    """Damped least squares: dq = J^T (J J^T + lambda^2 I)^-1 err; J `[6, n]`, err `[6]`."""
+    """Damped least squares: dq = J^T (J J^T + lambda^2 I)^-1 err; J `[6, n]`, err `[6]`.
+
+    With numpy, `np.linalg.solve`. Otherwise (jax) J J^T + lambda^2 I, which is symmetric
+    positive definite for lambda > 0, is solved by `_cholesky` unrolled into elementwise ops: a
+    vmapped batch of small `jnp.linalg.solve`s is a batched LU call (cuBLAS/cuSOLVER on a GPU,
+    LAPACK on a CPU) that costs far more than its 6 x 6 arithmetic."""
     JJt = J @ J.T + (damping**2) * xp.eye(J.shape[0], dtype=J.dtype)
-    return J.T @ xp.linalg.solve(JJt, err)
+    if xp is np:
+        return J.T @ np.linalg.solve(JJt, err)
+    L, _ = _cholesky(JJt, xp)
+    n = len(L)
+    y = []
+    for i in range(n):  # L y = err
+        y.append((err[..., i] - sum(L[i][k] * y[k] for k in range(i))) / L[i][i])
+    x = [None] * n
+    for i in reversed(range(n)):  # L^T x = y
+        x[i] = (y[i] - sum(L[k][i] * x[k] for k in range(i + 1, n))) / L[i][i]
+    return J.T @ xp.stack(x, -1)
+
+
+def _cholesky(A, xp):
+    """The Cholesky factor of a small symmetric `A` [..., n, n] as nested lists of its entries
+    (`L[i][j]`, j <= i, each [...]), unrolled over n, and whether `A` is positive definite [...]
+    (every pivot > 0; where one is not, it is replaced by 1 so that the rest stays finite)."""
+    n = A.shape[-1]
+    L = [[None] * n for _ in range(n)]
+    pd = True
+    for i in range(n):
+        for j in range(i + 1):
+            s = A[..., i, j] - sum(L[i][k] * L[j][k] for k in range(j))
+            if i == j:
+                pd = pd & (s > 0)
+                L[i][i] = xp.sqrt(xp.where(s > 0, s, 1.0))
+            else:
+                L[i][j] = s / L[j][j]
+    return L, pd
 
 
 def min_singular_value(J, xp=np):
+    """Smallest singular value of J [..., m, n] (numpy's SVD)."""
     return xp.linalg.svd(J, compute_uv=False)[..., -1]
+
+
+def singular(J, threshold, xp=np):
+    """Whether J [..., m, n] (m <= n) has a singular value below `threshold`, i.e.
+    `min_singular_value(J) < threshold`. With numpy, by the SVD; otherwise (jax) by whether
+    J J^T - threshold^2 I fails to be positive definite (an unrolled `_cholesky`: a vmapped
+    batch of small SVDs is an iterative batched solver call on a GPU, a LAPACK call on a CPU)."""
+    if xp is np:
+        return min_singular_value(J) < threshold
+    A = J @ xp.swapaxes(J, -1, -2) - (threshold**2) * xp.eye(J.shape[-2], dtype=J.dtype)
+    return ~_cholesky(A, xp)[1]
 
 
 # TaskConfig.integrator -> MuJoCo's mjtIntegrator value (mjINT_EULER, mjINT_IMPLICITFAST; this

@@ -228,15 +228,13 @@ class UnscrewEnv(Env):
             R, p, jac = self._chains.fk(q)  # [2, 3, 3], [2, 3], [2, 6, 7]
             err = jnp.stack([jnp.concatenate([p_t[k] - p[k], T.orientation_error(R_t[k], R[k], xp=jnp)])
                              for k in range(2)])
-            # Both arms in one batched solve (and below one batched SVD): on jax's CPU each is a
-            # LAPACK call that fans out into XLA's intra-op pool, and two at once can leave a
-            # 2-core machine's two workers waiting on each other (see networks.orthogonal_kernels).
+            # Both arms at once; the solve is elementwise arithmetic (`task.dls_step`).
             dq = jax.vmap(lambda J, e: T.dls_step(J, e, cfg.ik_damping, xp=jnp))(jac, err)
             return jnp.clip(q + dq, self._q_low, self._q_high), jac
 
         q, jac = jax.lax.scan(one_iter, q0, None, length=cfg.ik_iters)
-        # Singularity from the last iteration's Jacobians only (as the CPU twin): one SVD per arm.
-        return q, T.min_singular_value(jac[-1], xp=jnp) < cfg.singular_threshold
+        # Singularity from the last iteration's Jacobians only (as the CPU twin).
+        return q, T.singular(jac[-1], cfg.singular_threshold, xp=jnp)
 
     def _substeps(self, params: randomize.WorldParams, d: mjx.Data, batched: bool) -> mjx.Data:
         """`n_substeps` of `mjx.step` with the sensors off: the task reads one sensor, the right

@@ -241,3 +241,32 @@ def test_arm_chains_refuse_a_moving_base():
       </body></worldbody></mujoco>""")
     with pytest.raises(ValueError, match="'cart'"):
         ArmChains.from_model(model, [[1], [1]], [0, 0])
+
+
+def _jacobians(rng, n, s_min):
+    """`n` random [6, 7] Jacobians with smallest singular values `s_min` [n] (others 0.05-1.5)."""
+    U = np.linalg.qr(rng.normal(size=(n, 6, 6)))[0]
+    V = np.linalg.qr(rng.normal(size=(n, 7, 7)))[0]
+    sv = np.sort(np.concatenate([s_min[:, None], rng.uniform(0.05, 1.5, (n, 5))], 1), 1)[:, ::-1]
+    S = np.zeros((n, 6, 7))
+    S[:, np.arange(6), np.arange(6)] = sv
+    return U @ S @ V
+
+
+def test_ik_arithmetic_in_jax_matches_numpy():
+    """The MJX env's DLS step (an unrolled Cholesky solve) and singularity test (J J^T - t^2 I
+    not positive definite) against numpy's solve and SVD, which the CPU twin uses: within float32
+    rounding for the step, the same verdict wherever the smallest singular value is not within
+    1e-4 of the threshold (one ulp of float32 there can go either way)."""
+    rng = np.random.default_rng(0)
+    s_min = np.concatenate([rng.uniform(0.0, 0.04, 300), rng.uniform(0.04, 1.0, 100)])
+    J = _jacobians(rng, len(s_min), s_min)
+    err = rng.normal(size=(len(J), 6)) * 0.05
+    ref = np.stack([task.dls_step(j, e, 0.02) for j, e in zip(J, err, strict=True)])
+    step = jax.jit(jax.vmap(lambda j, e: task.dls_step(j, e, 0.02, xp=jnp)))
+    ours = step(J.astype(np.float32), err.astype(np.float32))
+    np.testing.assert_allclose(np.asarray(ours), ref, atol=1e-3 * np.abs(ref).max())
+    verdict = np.asarray(jax.jit(lambda j: task.singular(j, 0.02, xp=jnp))(J.astype(np.float32)))
+    away = np.abs(s_min - 0.02) > 1e-4
+    np.testing.assert_array_equal(verdict[away], task.singular(J, 0.02)[away])
+    assert verdict.sum() > 100 and (~verdict).sum() > 100  # both verdicts drawn
