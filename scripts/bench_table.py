@@ -18,6 +18,7 @@ import sys
 # (label, cold JSON stem, warm JSON stem or None): the stems without the card suffix.
 STUDIES = [
     ("DR, `unscrew_thread` (`paper.yaml`)", "farm_paper", "farm_paper_warm"),
+    ("DR, a second fresh process", "farm_paper_repeat", None),
     ("DR, trained with every result written", "study_paper", None),
     ("no DR, `unscrew_thread` (`paper_nominal.yaml`)", "study_nominal", None),
     ("full DR, `unscrew_thread` (`paper_full_dr.yaml`)", "study_full_dr", None),

@@ -19,11 +19,13 @@ import matplotlib.pyplot as plt  # noqa: E402
 BENCH = pathlib.Path("results/bench")
 PANELS = [  # title, [(label, farm JSON)], JSON with the SB3 baseline
     ("DR study, unscrew_thread (configs/paper.yaml)",
-     [("farm, cold", "farm_paper_h200.json"),
-      ("farm, warm (rerun on the filled caches)", "farm_paper_warm_h200.json")], "farm_paper_h200.json"),
-    ("no-DR study, unscrew (paper_kinematic.yaml, paper_no_dr.yaml)",
+     [("farm, cold", "farm_paper_repeat_h100.json"),
+      ("farm, cold, IK by batched LU and SVD", "farm_paper_h100.json"),
+      ("farm, warm (rerun on the filled caches), IK by LU and SVD", "farm_paper_warm_h100.json")],
+     "farm_paper_h100.json"),
+    ("no-DR study, unscrew: kinematic, arm dynamics",
      [("farm, kinematic, cold", "farm_kinematic_h100.json"),
-      ("farm, arm dynamics, cold", "farm_no_dr_h200.json")], "farm_kinematic_h100.json"),
+      ("farm, arm dynamics, cold", "farm_no_dr_h100.json")], "farm_kinematic_h100.json"),
 ]
 
 
