@@ -67,6 +67,8 @@ def export(model, out: str | pathlib.Path, metadata: dict[str, Any], n_check: in
                                        {"action": ref["action"], "value": ref["value"]})
         verify.assert_equivalent(diffs, "ONNX export")
         metadata["onnx_max_abs_diff"] = diffs
+        entry.value = json.dumps(metadata)  # the file records the check it passed (the graph is unchanged)
+        onnx.save(proto, str(path))
         path.replace(out)
 
 

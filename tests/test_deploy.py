@@ -175,7 +175,8 @@ def test_onnx_export_matches(sweep, tmp_path):
 
     info = export.deploy_run(sweep, tmp_path / "policy.onnx", fmt="onnx", n_verify=2000)
     assert info["onnx_max_abs_diff"]["action"] < 1e-5 and info["onnx_max_abs_diff"]["value"] < 1e-5
-    assert onnx_export.load_metadata(tmp_path / "policy.onnx")["run"] == 1
+    meta = onnx_export.load_metadata(tmp_path / "policy.onnx")
+    assert meta["run"] == 1 and meta["onnx_max_abs_diff"] == info["onnx_max_abs_diff"]  # the file records its check
 
 
 def test_deploy_cli_reports_the_onnx_check(sweep, tmp_path, capsys):
