@@ -124,6 +124,7 @@ def real_grid_episodes(sb3_model, pitch_m_per_rad: np.ndarray, friction_nm: np.n
     from bottlefarm.evaluation.realism import RealismConfig
 
     succ, steps, draws = np.zeros(len(pitch_m_per_rad), bool), np.zeros(len(pitch_m_per_rad), int), []
+    limit = real_step_limit()
     for i, (p, f) in enumerate(zip(pitch_m_per_rad, friction_nm, strict=True)):
         p_mm = float(p) / MM_PER_TURN_TO_M_PER_RAD
         realism = dc.replace(RealismConfig(), pitch_ranges_mm_per_turn=((p_mm, p_mm),),
@@ -132,11 +133,19 @@ def real_grid_episodes(sb3_model, pitch_m_per_rad: np.ndarray, friction_nm: np.n
         draws.append(records[0]["realism_draws"])
         hit = curves.steps_to_goal(tol_rad)[0]
         succ[i] = bool(curves.success[0])
-        steps[i] = int(hit) if np.isfinite(hit) else REAL_STEP_LIMIT
+        steps[i] = int(hit) if np.isfinite(hit) else limit
     return succ, steps, draws
 
 
-REAL_STEP_LIMIT = 100
+def real_step_limit() -> int:
+    """The real side's episode length in control steps: the full-task unscrew stage's time limit
+    over its control step (20 s / 0.1 s = 200)."""
+    from bottlefarm.pipeline import unscrew
+
+    cfg = unscrew.UnscrewConfig()
+    return int(round(cfg.time_limit_s / cfg.task.control_dt_s))
+
+
 CAP_TURN_FRACTION = 0.8
 """A sim episode succeeds where Eq. 5 is met and the cap turned at least this fraction of
 pi - tol on the bottle. The grip's hold is compliant: under the nominal 5 N*m grip the cap lags
@@ -260,7 +269,7 @@ def run_grid(policies_by_label: Mapping[str, str | pathlib.Path | policies.Loade
 
         # The default realism with each cell's own pitch and friction (`real_grid_episodes`).
         realism = RealismConfig().to_dict() | {"pitch_ranges_mm_per_turn": "per cell", "friction_range_nm": "per cell"}
-        res |= {"env": "CPU full-task unscrew stage", "realism": realism, "max_episode_steps": REAL_STEP_LIMIT}
+        res |= {"env": "CPU full-task unscrew stage", "realism": realism, "max_episode_steps": real_step_limit()}
     for label, pol in loaded.items():
         t1 = time.perf_counter()
         if side == "sim":

@@ -200,7 +200,9 @@ def test_real_side_grid_applies_each_cell_and_writes_its_own_files(opening, tmp_
     assert [d["pitch_mm_per_turn"] for d in draws] == pytest.approx(P.tolist())
     assert [d["friction_nm"] for d in draws] == pytest.approx([0.5, 0.5])
     # A steady opening action opens the gentle thread; steps count to the goal (or the limit).
-    assert ok[0] and 20 < steps[0] < robustness.REAL_STEP_LIMIT and (steps <= robustness.REAL_STEP_LIMIT).all()
+    limit = robustness.real_step_limit()
+    assert limit == 200  # the stage's 20 s at 0.1 s a control step
+    assert ok[0] and 20 < steps[0] < limit and (steps <= limit).all()
     res = robustness.run_grid({"zip": pol}, P, F, tmp_path, episodes=1, side="real")
     assert (tmp_path / "robustness_real.png").stat().st_size > 10_000 and not (tmp_path / "robustness.png").exists()
     assert np.array(res["policies"]["zip"]["success_rate"]).shape == (2, 1) and res["side"] == "real"
