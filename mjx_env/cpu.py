@@ -199,6 +199,7 @@ class UnscrewSim:
         """One control step (actuation -> Eq. 2 -> IK -> physics -> FK). Returns a dict of step results."""
         delta = self.actuate(action) * self.cfg.max_delta_rad
         thread_force = self.has_thread and self.cfg.force_control
+        ctrl_prev = self.data.ctrl.copy()
         f_z = self._force_z + (self.cfg.ft_noise_n * self.rng.normal() if self.cfg.ft_noise_n > 0 else 0.0)
         for k, side in enumerate(C.SIDES):
             g = self.grippers[side]
@@ -216,7 +217,10 @@ class UnscrewSim:
         if self.cfg.mode == "kinematic":
             mujoco.mj_kinematics(self.model, self.data)
         else:
-            for _ in range(self.cfg.n_substeps):
+            n, ctrl_cmd = self.cfg.n_substeps, self.data.ctrl.copy()
+            for k in range(n):
+                if self.cfg.ctrl_ramp:  # TaskConfig.ctrl_ramp
+                    self.data.ctrl[:] = ctrl_prev + (k + 1) / n * (ctrl_cmd - ctrl_prev)
                 mujoco.mj_step(self.model, self.data)
             if self.has_thread and self.data.qpos[self.ids.cap_hinge_qpos] >= self.cfg.release_angle_rad:
                 self.data.eq_active[self.ids.thread_eq] = 0

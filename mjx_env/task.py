@@ -222,6 +222,14 @@ class TaskConfig:
     19 mm low). implicitfast applies the servos' velocity gain implicitly: at 1/120 s the arms
     track within 0.08 rad and 1.1 mm of 4 ms and the thread holds within 0.2 %, so the studies
     (configs/paper*.yaml) run it (tests/test_study_physics.py)."""
+    ctrl_ramp: bool = False
+    """Ramp the arms' servo targets from the previous command to the new one over the control
+    step's substeps (substep k of n gets (k + 1) / n of the change), as a joint trajectory
+    controller interpolates, instead of stepping them at its start. A stepped target can drive a
+    servo to its joint's effort limit in the first substep, where MJX and CPU MuJoCo treat the
+    clamped force differently under implicitfast (their joint velocities part by half in that
+    substep, from the same state); ramped targets keep the servos off their limits, and then
+    the two agree to about 1e-4 rad/s per substep at 1/100 s."""
     solver_iterations: int = 100
     """Constraint solver iterations (MuJoCo's `opt.iterations`; MJX runs faster with fewer)."""
     solver_ls_iterations: int = 50

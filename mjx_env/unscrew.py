@@ -236,13 +236,16 @@ class UnscrewEnv(Env):
         # Singularity from the last iteration's Jacobians only (as the CPU twin).
         return q, T.singular(jac[-1], cfg.singular_threshold, xp=jnp)
 
-    def _substeps(self, params: randomize.WorldParams, d: mjx.Data, batched: bool) -> mjx.Data:
+    def _substeps(self, params: randomize.WorldParams, d: mjx.Data, batched: bool,
+                  ctrl_prev: jax.Array | None = None) -> mjx.Data:
         """`n_substeps` of `mjx.step` with the sensors off: the task reads one sensor, the right
         wrist's force (with the thread), after the last substep only. That reading is computed
         once, from the last substep's forward pass with the velocity it started from, which is
         what `mj_step` writes (it reads sensors before integrating; equal within 1e-5, tested).
         Without the thread `sensordata` is not kept up to date. `batched`: `params` and `d` have
-        a leading world axis, and the loop runs around `jax.vmap(mjx.step)` (see `step_batch`)."""
+        a leading world axis, and the loop runs around `jax.vmap(mjx.step)` (see `step_batch`).
+        With `TaskConfig.ctrl_ramp`, substep k of n steps `ctrl_prev + (k + 1) / n * (d.ctrl -
+        ctrl_prev)` (`ctrl_prev`: the previous command, required then)."""
 
         def physics(p, dd):
             m = self.world_model(p)
@@ -255,11 +258,15 @@ class UnscrewEnv(Env):
         if batched:
             physics, wrist = jax.vmap(physics), jax.vmap(wrist)
 
-        def substep(_, carry):
+        n, ctrl_cmd = self.cfg.n_substeps, d.ctrl
+
+        def substep(k, carry):
             dd, _ = carry
+            if self.cfg.ctrl_ramp:
+                dd = dd.replace(ctrl=ctrl_prev + (k + 1) / n * (ctrl_cmd - ctrl_prev))
             return physics(params, dd), dd.qvel
 
-        d, qvel = jax.lax.fori_loop(0, self.cfg.n_substeps, substep, (d, d.qvel))
+        d, qvel = jax.lax.fori_loop(0, n, substep, (d, d.qvel))
         if not self.has_thread:
             return d
         return d.replace(sensordata=wrist(params, d, qvel))
@@ -284,7 +291,7 @@ class UnscrewEnv(Env):
         if self.cfg.mode == "kinematic":
             d, R, p = each(self._kinematic_move)(d)
         else:
-            d = self._substeps(self.state_world(state.info), d, batched)
+            d = self._substeps(self.state_world(state.info), d, batched, state.pipeline_state.ctrl)
             d, R, p = each(self._after_physics)(d)
         return each(self._finish)(state, d, R, p, singular, keys)
 

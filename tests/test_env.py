@@ -65,6 +65,8 @@ def test_bad_overrides_fail_with_names():
         mjx_env.make("unscrewed")
     with pytest.raises(ValueError, match="kinematic"):
         mjx_env.make("unscrew_thread", mode="kinematic")
+    with pytest.raises(ValueError, match="ctrl_ramp: expected true or false"):
+        mjx_env.make("unscrew_thread", ctrl_ramp="yes")
 
 
 def test_thread_cap_height_tracks_pitch(thread_env):

@@ -95,3 +95,30 @@ def test_the_integrator_reaches_both_models(name, value):
     env = mjx_env.make("unscrew_thread", integrator=name)
     assert env.mj_model.opt.integrator == value
     assert mjx_env.make_gym("unscrew_thread", integrator=name).unwrapped.sim.model.opt.integrator == value
+
+
+# A coarser step with the servo targets ramped over the substeps (`TaskConfig.ctrl_ramp`).
+RAMPED = {"timestep_s": 0.0125, "n_substeps": 8, "integrator": "implicitfast", "ctrl_ramp": True}
+
+
+@pytest.mark.parametrize("action", [OPENING, HALF], ids=["opening", "half"])
+def test_ramped_targets_track_the_4ms_reference_at_8_substeps(action):
+    """With ramped targets, 8 x 1/80 s follows 25 x 4 ms (ramped too) within 0.01 rad and 0.5 mm
+    up to the left wrist's limit (measured 0.004 rad and 0.19 mm; stepped targets at 12 x 1/120 s:
+    0.08 rad and 1.1 mm), the arms do not ring, and the thread holds Eq. 1 (about 0.13 %)."""
+    ref = _trace(action, ctrl_ramp=True)[:13]
+    coarse = _trace(action, **RAMPED)
+    assert np.abs(coarse[:13, 0] - ref[:, 0]).max() < 0.01
+    assert np.abs(coarse[:13, 1:3] - ref[:, 1:3]).max() < 0.5
+    assert not coarse[:10, 3].any() and coarse[-1, 0] > 0.9  # no joint at its effort limit; it turned
+    assert cpu_twin_worst_error(**RAMPED) < TOL
+
+
+@pytest.mark.slow
+def test_mjx_matches_the_cpu_twin_with_ramped_targets():
+    """Ramped targets keep the servos off their effort limits, where MJX and CPU MuJoCo part
+    under implicitfast: at 8 x 1/80 s they agree within 1e-2 rad over 30 steps (about 0.005;
+    stepped targets at 10 x 1/100 s part by 0.016)."""
+    env = mjx_env.make("unscrew_thread", **RAMPED)
+    worst = twin_gap(env, jax.jit(jax.vmap(env.reset)), jax.jit(env.step_batch), n_worlds=2, steps=30)
+    assert worst < 1e-2, worst
