@@ -225,11 +225,13 @@ class TaskConfig:
     ctrl_ramp: bool = False
     """Ramp the arms' servo targets from the previous command to the new one over the control
     step's substeps (substep k of n gets (k + 1) / n of the change), as a joint trajectory
-    controller interpolates, instead of stepping them at its start. A stepped target can drive a
-    servo to its joint's effort limit in the first substep, where MJX and CPU MuJoCo treat the
-    clamped force differently under implicitfast (their joint velocities part by half in that
-    substep, from the same state); ramped targets keep the servos off their limits, and then
-    the two agree to about 1e-4 rad/s per substep at 1/100 s."""
+    controller interpolates and as the full task's unscrew stage moves them
+    (`pipeline.unscrew.UnscrewConfig.ramp_fraction` 1), instead of stepping them at its start.
+    A stepped target can drive a servo to its joint's effort limit in the first substep, where
+    MJX and CPU MuJoCo treat the clamped force differently under implicitfast (their joint
+    velocities part by half in that substep, from the same state); ramped targets keep the
+    servos off their limits, and then the two agree to about 1e-4 rad/s per substep at 1/100 s
+    (tests/test_study_physics.py)."""
     solver_iterations: int = 100
     """Constraint solver iterations (MuJoCo's `opt.iterations`; MJX runs faster with fewer)."""
     solver_ls_iterations: int = 50

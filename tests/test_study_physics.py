@@ -115,10 +115,12 @@ def test_ramped_targets_track_the_4ms_reference_at_8_substeps(action):
 
 
 @pytest.mark.slow
-def test_mjx_matches_the_cpu_twin_with_ramped_targets():
+@pytest.mark.parametrize("scene, n_substeps, steps", [("unscrew_thread", 8, 30), ("unscrew", 10, 50)])
+def test_mjx_matches_the_cpu_twin_with_ramped_targets(scene, n_substeps, steps):
     """Ramped targets keep the servos off their effort limits, where MJX and CPU MuJoCo part
-    under implicitfast: at 8 x 1/80 s they agree within 1e-2 rad over 30 steps (about 0.005;
-    stepped targets at 10 x 1/100 s part by 0.016)."""
-    env = mjx_env.make("unscrew_thread", **RAMPED)
-    worst = twin_gap(env, jax.jit(jax.vmap(env.reset)), jax.jit(env.step_batch), n_worlds=2, steps=30)
+    under implicitfast: they agree within 1e-2 rad, the thread scene at 8 x 1/80 s over 30 steps
+    (about 0.005; stepped targets at 10 x 1/100 s part by 0.016) and the arms-alone scene at
+    10 x 1/100 s over 50 (about 0.002; stepped at 12 x 1/120 s, 0.09)."""
+    env = mjx_env.make(scene, **{**RAMPED, "timestep_s": 0.1 / n_substeps, "n_substeps": n_substeps})
+    worst = twin_gap(env, jax.jit(jax.vmap(env.reset)), jax.jit(env.step_batch), n_worlds=2, steps=steps)
     assert worst < 1e-2, worst
