@@ -258,6 +258,8 @@ class UnscrewEnv(Env):
         if batched:
             physics, wrist = jax.vmap(physics), jax.vmap(wrist)
 
+        if self.cfg.ctrl_ramp and ctrl_prev is None:
+            raise ValueError("ctrl_ramp: _substeps needs the previous command (ctrl_prev) to ramp from")
         n, ctrl_cmd = self.cfg.n_substeps, d.ctrl
 
         def substep(k, carry):

@@ -65,7 +65,7 @@ env, d = farm.env, flat.pipeline_state
 piece("env_command", jax.vmap(env._command), flat, actions)
 PIECES = os.environ.get("PROFILE_PIECES", "all")
 if PIECES != "command":  # PROFILE_PIECES=command: the env step and its Eq. 2 and IK only
-    piece("env_substeps", lambda p, d: env._substeps(p, d, True), env.state_world(flat.info), d)
+    piece("env_substeps", lambda p, d: env._substeps(p, d, True, d.ctrl), env.state_world(flat.info), d)
     model = floor.physics_model(env)
     piece("bare_substeps", jax.vmap(lambda d: jax.lax.fori_loop(
         0, env.cfg.n_substeps, lambda _, dd: mjx.step(model, dd), d)), d)
