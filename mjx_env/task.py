@@ -146,18 +146,13 @@ def _cholesky(A, xp):
     return L, pd
 
 
-def min_singular_value(J, xp=np):
-    """Smallest singular value of J [..., m, n] (numpy's SVD)."""
-    return xp.linalg.svd(J, compute_uv=False)[..., -1]
-
-
 def singular(J, threshold, xp=np):
-    """Whether J [..., m, n] (m <= n) has a singular value below `threshold`, i.e.
-    `min_singular_value(J) < threshold`. With numpy, by the SVD; otherwise (jax) by whether
-    J J^T - threshold^2 I fails to be positive definite (an unrolled `_cholesky`: a vmapped
-    batch of small SVDs is an iterative batched solver call on a GPU, a LAPACK call on a CPU)."""
+    """Whether J [..., m, n] (m <= n) has a singular value below `threshold`. With numpy, by its
+    smallest singular value (SVD); otherwise (jax) by whether J J^T - threshold^2 I fails to be
+    positive definite (an unrolled `_cholesky`: a vmapped batch of small SVDs is an iterative
+    batched solver call on a GPU, a LAPACK call on a CPU)."""
     if xp is np:
-        return min_singular_value(J) < threshold
+        return np.linalg.svd(J, compute_uv=False)[..., -1] < threshold
     A = J @ xp.swapaxes(J, -1, -2) - (threshold**2) * xp.eye(J.shape[-2], dtype=J.dtype)
     return ~_cholesky(A, xp)[1]
 
