@@ -34,6 +34,13 @@ def physics_model(env: Any) -> mjx.Model:
     return m.replace(opt=m.opt.replace(disableflags=m.opt.disableflags | mjx.DisableBit.SENSOR))
 
 
+def bare_substeps(env: Any) -> Any:
+    """One world's control step of bare physics, `Data -> Data`: the env's `n_substeps` of
+    `mjx.step` on `physics_model(env)` (vmap it for a batch)."""
+    model, n_sub = physics_model(env), env.cfg.n_substeps
+    return lambda d: jax.lax.fori_loop(0, n_sub, lambda _, dd: mjx.step(model, dd), d)
+
+
 def bare_data(env: Any, n_worlds: int, sharding: NamedSharding | None = None) -> mjx.Data:
     """The env's reset pose as `n_worlds` worlds of `mjx.Data` (sharded over the leading axis
     with `sharding`; None: one device): where the bare loop starts."""
@@ -47,12 +54,11 @@ def bare_rate(env: Any, n_worlds: int, sharding: NamedSharding | None = None,
     """Bare `mjx.step` physics steps/s at `n_worlds` worlds, sharded like the farm's runs axis
     (`sharding`, leading axis; None: one device). Returns {"bare_rate_steps_per_s",
     "bare_compile_s", "bare_timed_s", "bare_calls"}."""
-    model, n_sub = physics_model(env), env.cfg.n_substeps
+    n_sub, substeps = env.cfg.n_substeps, bare_substeps(env)
     data = bare_data(env, n_worlds, sharding)
 
     def physics(d):
-        d = d.replace(ctrl=d.ctrl + CTRL_STEP)
-        return jax.lax.fori_loop(0, n_sub, lambda _, dd: mjx.step(model, dd), d)
+        return substeps(d.replace(ctrl=d.ctrl + CTRL_STEP))
 
     step = jax.jit(jax.vmap(physics))
     t0 = time.perf_counter()

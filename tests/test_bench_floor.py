@@ -18,7 +18,7 @@ def test_bare_physics_is_the_envs_substeps():
     d = d.replace(ctrl=d.ctrl + 0.05)  # moving targets: the servos and the solver do work
     ours = jax.jit(lambda d: env._substeps(env.state_world(state.info), d, batched=False))(d)
     model = floor.physics_model(env)
-    bare = jax.jit(lambda d: jax.lax.fori_loop(0, 3, lambda _, dd: mjx.step(model, dd), d))(d)
+    bare = jax.jit(floor.bare_substeps(env))(d)
     assert float(np.abs(np.asarray(d.qpos) - np.asarray(bare.qpos)).max()) > 1e-4  # it moved
     np.testing.assert_allclose(np.asarray(bare.qpos), np.asarray(ours.qpos), atol=1e-6)
     np.testing.assert_allclose(np.asarray(bare.qvel), np.asarray(ours.qvel), atol=1e-4)

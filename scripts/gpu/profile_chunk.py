@@ -21,7 +21,6 @@ xla.prepare_jax()  # XLA_FLAGS must be set before jax is imported
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
-from mujoco import mjx  # noqa: E402
 
 from bottlefarm.bench import floor  # noqa: E402
 from bottlefarm.train import farm as F  # noqa: E402
@@ -66,9 +65,7 @@ piece("env_command", jax.vmap(env._command), flat, actions)
 PIECES = os.environ.get("PROFILE_PIECES", "all")
 if PIECES != "command":  # PROFILE_PIECES=command: the env step and its Eq. 2 and IK only
     piece("env_substeps", lambda p, d: env._substeps(p, d, True, d.ctrl), env.state_world(flat.info), d)
-    model = floor.physics_model(env)
-    piece("bare_substeps", jax.vmap(lambda d: jax.lax.fori_loop(
-        0, env.cfg.n_substeps, lambda _, dd: mjx.step(model, dd), d)), d)
+    piece("bare_substeps", jax.vmap(floor.bare_substeps(env)), d)
 
 
 def update_pieces():
