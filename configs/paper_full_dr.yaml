@@ -16,9 +16,10 @@ env_overrides:
   latency_steps_range: [0, 1]
   action_noise_std: 0.02
   obs_noise: 0.002
-  timestep_s: 0.0083333333
-  n_substeps: 12
-  integrator: implicitfast   # the servos' damping implicit: Euler lets the arms ring at 1/120 s
+  timestep_s: 0.0125
+  n_substeps: 8
+  integrator: implicitfast   # the servos' damping implicit: Euler lets the arms ring at 1/80 s
+  ctrl_ramp: true            # servo targets ramped over the substeps, as the full task moves them
 n_runs: 100
 seed: 0
 total_timesteps: 100000

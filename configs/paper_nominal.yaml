@@ -5,9 +5,10 @@
 name: paper_nominal
 env: unscrew_thread
 env_overrides:
-  timestep_s: 0.0083333333
-  n_substeps: 12
-  integrator: implicitfast   # the servos' damping implicit: Euler lets the arms ring at 1/120 s
+  timestep_s: 0.0125
+  n_substeps: 8
+  integrator: implicitfast   # the servos' damping implicit: Euler lets the arms ring at 1/80 s
+  ctrl_ramp: true            # servo targets ramped over the substeps, as the full task moves them
 n_runs: 100
 seed: 0
 total_timesteps: 100000

@@ -214,9 +214,10 @@ class TaskConfig:
     implicit, the servos' velocity gain explicit) holds the thread within 0.02 % of Eq. 1 at
     4 ms, and MJX and CPU MuJoCo agree to about 1e-6 with it; at 1/120 s the arms ring under it
     (joints switch between their effort limits every substep, and the grippers end an opening
-    19 mm low). implicitfast applies the servos' velocity gain implicitly: at 1/120 s the arms
-    track within 0.08 rad and 1.1 mm of 4 ms and the thread holds within 0.2 %, so the studies
-    (configs/paper*.yaml) run it (tests/test_study_physics.py)."""
+    19 mm low; at 1/80 s too, with ramped targets). implicitfast applies the servos' velocity
+    gain implicitly: with `ctrl_ramp` at 1/80 s the arms track within 0.004 rad and 0.19 mm of
+    4 ms and the thread holds within 0.13 %, so the studies (configs/paper*.yaml) run it
+    (tests/test_study_physics.py)."""
     ctrl_ramp: bool = False
     """Ramp the arms' servo targets from the previous command to the new one over the control
     step's substeps (substep k of n gets (k + 1) / n of the change), as a joint trajectory
@@ -235,7 +236,7 @@ class TaskConfig:
     """Newton solver iterations in the MJX env (the CPU twin keeps `solver_iterations`): few, as a
     vmapped batch pays for every world's iterations. At the 4 ms default step they hold the thread
     within 1 % of Eq. 1 over 1.5-4.5 mm/turn and 0.05-2 N*m in any batch (tests/test_thread.py;
-    at the studies' 1/120 s with implicitfast, 0.2 %: tests/test_study_physics.py), and the twin's relative
+    at the studies' ramped 1/80 s with implicitfast, 0.13 %: tests/test_study_physics.py), and the twin's relative
     angle within 1e-2 rad over 50 control steps (tests/test_twin.py)."""
     mjx_ls_iterations: int = 8
     """Line-search iterations in the MJX env (see `mjx_solver_iterations`). Each costs its full

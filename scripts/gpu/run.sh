@@ -15,7 +15,7 @@
 #   env                   bottlefarm bench env, unscrew_thread at 1k, 4k, 16k and 32k worlds
 #   env_ls2               the same at 16k worlds with the default 8 line-search iterations and
 #                         with 2, one after the other (the solver's cost of the grip's convergence)
-#   env_integrator        the same at 16k worlds at the studies' step (12 x 1/120 s), Euler and
+#   env_integrator        the same at 16k worlds at the studies' step (8 x 1/80 s, ramped), Euler and
 #                         implicitfast one after the other (the cost of the studies' integrator)
 #   farm_paper            bench farm, configs/paper.yaml (100 runs DR), with the SB3 baseline
 #   farm_paper_repeat     the same study in a second fresh process, own empty cache, no SB3
@@ -125,7 +125,7 @@ for row in "$@"; do
         --steps $ENV_STEPS --out "$OUT/env_$CARD.json" 2>&1 | nowarp ;;
     env_ls2) env_pair env_ls2 env_ls ls8 "--set mjx_ls_iterations=8" ls2 "--set mjx_ls_iterations=2" ;;
     env_integrator)
-      study_step="--set timestep_s=0.0083333333 --set n_substeps=12"
+      study_step="--set timestep_s=0.0125 --set n_substeps=8 --set ctrl_ramp=true"
       env_pair env_integrator env_integrator euler "$study_step --set integrator=euler" \
         implicitfast "$study_step --set integrator=implicitfast" ;;
     farm_paper) cold farm_paper; farm farm_paper "$(limit farm_paper 300)" paper "${SB3[@]}" ;;
