@@ -21,6 +21,7 @@ from mujoco import mjx
 
 from bottlefarm import mjx_env
 from bottlefarm.bench import floor
+from bottlefarm.bench.quickstart import cpu_model
 
 
 def _time(fn, args, n_steps):
@@ -103,6 +104,7 @@ def _write(out, env_name, n_sub, dev, n_steps, rows, env=None) -> dict:
         "platform": dev.platform,
         "jax": jax.__version__,
         "host": platform.node(),
+        "cpu": cpu_model(),  # the host CPU compiles the programs: cold compiles vary with it
         "date": datetime.date.today().isoformat(),
         "timed_control_steps": n_steps,
         "rows": rows,

@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from bottlefarm.bench.quickstart import cpu_model
 from bottlefarm.train.sweep import SweepConfig, load_sweep, task_overrides
 
 
@@ -69,7 +70,9 @@ def time_farm(cfg: SweepConfig) -> dict[str, Any]:
         "init_program_s": init_s - build_s, "compile_s": compile_s, "train_s": train_s,
         "wall_s": wall_s, "chunk_s": chunk_s,
         "env_steps_per_s": steps / train_s,
-        "final_ep_rew_mean": float(np.nanmean(final)), "failed_runs": int(np.sum(
+        # None where no run finished an episode (a tiny budget), not numpy's empty-slice warning.
+        "final_ep_rew_mean": float(np.nanmean(final)) if np.isfinite(final).any() else None,
+        "failed_runs": int(np.sum(
             F.to_host(failed, cfg.n_runs))),
         **_floor(farm, steps, wall_s), **_devices(),
     }
@@ -210,7 +213,8 @@ def main(config: str = "configs/paper.yaml", sets: Sequence[str] = (), runs: int
               f"{farm['ratio']:.1f}", flush=True)
     result = {
         "benchmark": "farm", "config": str(config), "sets": sets, "sweep": cfg.to_dict(),
-        "host": platform.node(), "date": datetime.date.today().isoformat(), "cpu_count": os.cpu_count(), "farm": farm,
+        "host": platform.node(), "date": datetime.date.today().isoformat(), "cpu": cpu_model(),
+        "cpu_count": os.cpu_count(), "farm": farm,
         "study_farm_wall_s": farm["wall_s"],
     }
     if out is None:

@@ -2,10 +2,11 @@
 
     python3 scripts/bench_table.py [results/bench]
 
-One row per study (the cold row's JSON; the warm column from the `_warm` JSON of the same study
-on the same card where there is one): physics steps, bare `mjx.step` rate at the study's width,
-the floor (physics steps / bare rate), the measured cold and warm wall-clock, cold / floor, the
-card, the date and the JSONs. A JSON from before the floor was measured shows '-' there; its
+One row per study and host (the cold row's JSON; the warm column from the `_warm` JSON of the
+same study on the same card and host where there is one; `farm_paper_h100b.json` is a second H100
+host's): physics steps, bare `mjx.step` rate at the study's width, the floor (physics steps /
+bare rate), the measured cold and warm wall-clock, cold / floor, the card, the date and the
+JSONs. A JSON from before the floor was measured shows '-' there; its
 physics steps are its env steps times the config's physics steps per control step.
 """
 
@@ -19,11 +20,13 @@ import sys
 STUDIES = [
     ("DR, `unscrew_thread` (`paper.yaml`)", "farm_paper", "farm_paper_warm"),
     ("DR, a second fresh process", "farm_paper_repeat", None),
+    ("DR, stepped servo targets at 12 × 1/120 s, same call", "farm_paper_stepped", None),
     ("DR, trained with every result written", "study_paper", None),
     ("no DR, `unscrew_thread` (`paper_nominal.yaml`)", "study_nominal", None),
     ("full DR, `unscrew_thread` (`paper_full_dr.yaml`)", "study_full_dr", None),
     ("kinematic `unscrew` (`paper_kinematic.yaml`)", "farm_kinematic", None),
     ("`unscrew` with arm dynamics (`paper_no_dr.yaml`)", "farm_no_dr", None),
+    ("`unscrew`, stepped targets at 25 × 4 ms under Euler, same call", "farm_no_dr_stepped", None),
 ]
 HEADER = ("| study (config) | physics steps | bare `mjx.step` rate | floor | cold | warm | cold / floor "
           "| card | date | JSON |\n|---|---|---|---|---|---|---|---|---|---|")
@@ -33,6 +36,12 @@ def _card(device: str) -> str:
     """'NVIDIA H100 80GB HBM3' -> 'H100'."""
     words = [w for w in device.replace("NVIDIA", "").split() if any(c.isdigit() for c in w)]
     return words[0] if words else device
+
+
+def _host(card_suffix: str) -> str:
+    """'h100b' -> ', host b': a letter after the card's name marks a second host of that card
+    (its host CPU compiles the programs, so cold compiles differ between hosts)."""
+    return f", host {card_suffix[-1]}" if card_suffix[-1].isalpha() and card_suffix[-2].isdigit() else ""
 
 
 def _num(v, fmt: str, unit: str = "") -> str:
@@ -76,7 +85,8 @@ def rows(bench: pathlib.Path) -> list[str]:
                 f"| {label} | {physics / 1e6:.1f} M "
                 f"| {_num(rate and rate / 1e6, '.2f', ' M/s')}{worlds} "
                 f"| {_num(floor_s, '.1f', ' s')} | **{f['wall_s']:.1f} s** | {_num(warm_s, '.1f', ' s')} "
-                f"| {_num(ratio, '.2f', 'x')} | {_card(f['device'])} | {doc.get('date', '-')} | {jsons} |")
+                f"| {_num(ratio, '.2f', 'x')} | {_card(f['device'])}{_host(card_suffix)} | {doc.get('date', '-')} "
+                f"| {jsons} |")
     return out
 
 

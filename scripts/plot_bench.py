@@ -19,13 +19,15 @@ import matplotlib.pyplot as plt  # noqa: E402
 BENCH = pathlib.Path("results/bench")
 PANELS = [  # title, [(label, farm JSON)], JSON with the SB3 baseline
     ("DR study, unscrew_thread (configs/paper.yaml)",
-     [("farm, cold", "farm_paper_repeat_h100.json"),
-      ("farm, cold, IK by batched LU and SVD", "farm_paper_h100.json"),
-      ("farm, warm (rerun on the filled caches), IK by LU and SVD", "farm_paper_warm_h100.json")],
+     [("farm, cold", "farm_paper_h100.json"),
+      ("farm, cold, stepped servo targets at 12 x 1/120 s", "farm_paper_stepped_h100.json"),
+      ("farm, warm (rerun on the filled caches)", "farm_paper_warm_h100.json")],
      "farm_paper_h100.json"),
     ("no-DR study, unscrew: kinematic, arm dynamics",
      [("farm, kinematic, cold", "farm_kinematic_h100.json"),
-      ("farm, arm dynamics, cold", "farm_no_dr_h100.json")], "farm_kinematic_h100.json"),
+      ("farm, arm dynamics, cold", "farm_no_dr_h100.json"),
+      ("farm, arm dynamics, cold, stepped targets at 25 x 4 ms", "farm_no_dr_stepped_h100.json")],
+     "farm_kinematic_h100.json"),
 ]
 
 

@@ -22,6 +22,10 @@
 #   farm_paper_warm       the same study on farm_paper's (or study_paper's) filled caches, no SB3
 #   farm_kinematic        bench farm, configs/paper_kinematic.yaml, with the SB3 baseline
 #   farm_no_dr            bench farm, configs/paper_no_dr.yaml (arm dynamics), no SB3
+#   farm_paper_stepped    farm_paper with stepped servo targets at 12 x 1/120 s, no SB3 (the DR
+#                         studies' physics before their ramped 8 x 1/80 s)
+#   farm_no_dr_stepped    farm_no_dr with stepped targets at the default 25 x 4 ms under Euler
+#                         (paper_no_dr.yaml's physics before its ramped 10 x 1/100 s)
 #   farm_paper_autotune0  farm_paper with XLA_FLAGS=--xla_gpu_autotune_level=0, no SB3
 #   farm_paper_par16      farm_paper with XLA_FLAGS=--xla_gpu_force_compilation_parallelism=16
 #   farm_paper_cmdbuf     farm_paper with while loops as CUDA-graph nodes
@@ -40,7 +44,8 @@
 # A row's time limit is ROW_S seconds if set (e.g. farm_paper_S=300), else the default below.
 set -o pipefail
 cd "$(dirname "$0")/../.." || exit 1
-ALL="env env_ls2 env_integrator farm_paper farm_paper_repeat farm_paper_warm farm_kinematic farm_no_dr farm_paper_autotune0
+ALL="env env_ls2 env_integrator farm_paper farm_paper_repeat farm_paper_warm farm_kinematic farm_no_dr
+farm_paper_stepped farm_no_dr_stepped farm_paper_autotune0
 farm_paper_par16 farm_paper_cmdbuf compile_flags profile_chunk profile_env profile_ik study_paper study_nominal study_full_dr"
 [ $# -eq 0 ] && { sed -n '2,/^set -o/p' "$0" | sed '$d'; exit 2; }
 [ "$1" = all ] && set -- $ALL
@@ -137,6 +142,12 @@ for row in "$@"; do
         farm farm_paper_warm "$(limit farm_paper_warm 120)" paper --no-sb3; fi ;;
     farm_kinematic) cold farm_kinematic; farm farm_kinematic "$(limit farm_kinematic 150)" paper_kinematic "${SB3[@]}" ;;
     farm_no_dr) cold farm_no_dr; farm farm_no_dr "$(limit farm_no_dr 120)" paper_no_dr --no-sb3 ;;
+    farm_paper_stepped) cold farm_paper_stepped; farm farm_paper_stepped "$(limit farm_paper_stepped 150)" paper \
+      --no-sb3 --set env_overrides.ctrl_ramp=false --set env_overrides.n_substeps=12 \
+      --set env_overrides.timestep_s=0.0083333333 ;;
+    farm_no_dr_stepped) cold farm_no_dr_stepped; farm farm_no_dr_stepped "$(limit farm_no_dr_stepped 120)" paper_no_dr \
+      --no-sb3 --set env_overrides.ctrl_ramp=false --set env_overrides.n_substeps=25 \
+      --set env_overrides.timestep_s=0.004 --set env_overrides.integrator=euler ;;
     farm_paper_autotune0) flagged farm_paper_autotune0 --xla_gpu_autotune_level=0 ;;
     farm_paper_par16) flagged farm_paper_par16 --xla_gpu_force_compilation_parallelism=16 ;;
     farm_paper_cmdbuf) flagged farm_paper_cmdbuf --xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL ;;
