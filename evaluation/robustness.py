@@ -63,6 +63,36 @@ def world_table(pitches_mm: np.ndarray, frictions_nm: np.ndarray, episodes: int)
     return P.ravel()[cell] * MM_PER_TURN_TO_M_PER_RAD, F.ravel()[cell], cell
 
 
+class GridPhysicsError(UserError, ValueError):
+    """The grid's policies trained under different physics (`training_physics`)."""
+
+
+def training_physics(loaded: Mapping[str, policies.LoadedPolicy]) -> dict[str, Any]:
+    """The TaskConfig overrides the policies trained `unscrew_thread` under, less what the grid
+    sets itself (the DR ranges and noise stds: each cell is one pitch and friction, the rest
+    nominal): their physics step, integrator, servo ramp, solver and task options, so that a
+    policy meets the dynamics it trained with. Policies of another env add nothing. Raises where
+    two policies trained under different values (a grid steps one env for all of them)."""
+    from bottlefarm.mjx_env import task  # pure Python: no JAX import
+
+    out: dict[str, Any] = {}
+    owner: dict[str, str] = {}
+    for label, pol in loaded.items():
+        if pol.env != ENV:
+            continue
+        for key, value in pol.training_overrides().items():
+            if key in task.DR_FIELDS:
+                continue
+            value = tuple(value) if isinstance(value, list) else value
+            if key in out and out[key] != value:
+                raise GridPhysicsError(f"grid policies {owner[key]!r} and {label!r} trained under different "
+                                 f"{key} ({out[key]!r} and {value!r}); one grid steps one env, so map them "
+                                 f"in separate runs")
+            out.setdefault(key, value)
+            owner.setdefault(key, label)
+    return out
+
+
 def make_batched(env_overrides: Mapping[str, Any] | None, width: int):
     """`(env, reset, step, width)` for `unscrew_thread`, jitted and vmapped over `width` worlds."""
     policies.prepare_jax()
@@ -231,9 +261,10 @@ def run_grid(policies_by_label: Mapping[str, str | pathlib.Path | policies.Loade
 
     `pitches`/`frictions`: the grid's values (default `grid_axes()`: 4 x 4 over 1.5-4.5 mm/turn
     x 0.05-1.0 N*m). `env_overrides`: TaskConfig overrides of `unscrew_thread` (default
-    `DEFAULT_ENV_OVERRIDES`). `batched`: `(env, reset, step, width)` to reuse a compiled env
-    (its overrides then apply); otherwise one is compiled with `batch_size` worlds (default all
-    cells x episodes). Writes robustness.png / robustness.json under `out_dir` (None: nothing).
+    `DEFAULT_ENV_OVERRIDES` over the policies' training physics, `training_physics`).
+    `batched`: `(env, reset, step, width)` to reuse a compiled env (its overrides then apply);
+    otherwise one is compiled with `batch_size` worlds (default all cells x episodes). Writes
+    robustness.png / robustness.json under `out_dir` (None: nothing).
     """
     if not policies_by_label:
         raise ValueError("run_grid needs at least one policy (label -> path)")
@@ -261,6 +292,8 @@ def run_grid(policies_by_label: Mapping[str, str | pathlib.Path | policies.Loade
     }
     if side == "sim":
         if batched is None:
+            if env_overrides is None:  # the policies' own physics, with the grid's default noise
+                env_overrides = {**DEFAULT_ENV_OVERRIDES, **training_physics(loaded)}
             batched = make_batched(env_overrides, batch_size or len(pitch))
         env = batched[0]
         res |= {"env": ENV, "env_config": dataclasses.asdict(env.cfg), "max_episode_steps": env.cfg.max_episode_steps}

@@ -212,3 +212,21 @@ def test_real_side_grid_applies_each_cell_and_writes_its_own_files(opening, tmp_
         robustness.run_grid({"zip": pol}, P, F, None, side="real", batch_size=4)
     with pytest.raises(ValueError, match="side"):
         robustness.run_grid({"zip": pol}, P, F, None, side="both")
+
+
+def test_grid_steps_the_policies_training_physics():
+    """The MJX grid steps the physics its policies trained with (step, integrator, servo ramp),
+    not the env's default, and leaves out their DR ranges and noise (each cell is one world);
+    policies of different physics are refused by name, and one of another env adds nothing."""
+    def pol(env, **overrides):
+        return robustness.policies.LoadedPolicy(params={}, sb3=None, env=env, env_overrides=overrides,
+                                                source={})
+
+    study = {"timestep_s": 0.0125, "n_substeps": 8, "integrator": "implicitfast", "ctrl_ramp": True}
+    dr = pol("unscrew_thread", **study, pitch_range_m_per_rad=[3e-4, 5e-4], obs_noise=0.01)
+    nominal = pol("unscrew_thread", **study)
+    kinematic = pol("unscrew", mode="kinematic")
+    assert robustness.training_physics({"dr": dr, "no_dr": nominal, "kin": kinematic}) == study
+    coarse = pol("unscrew_thread", **{**study, "n_substeps": 12})
+    with pytest.raises(robustness.GridPhysicsError, match="'dr' and 'coarse'.*n_substeps"):
+        robustness.training_physics({"dr": dr, "coarse": coarse})
