@@ -7,8 +7,11 @@ cell and every policy: the params are an argument): after `reset`, each world's
 `state.info["pitch"]` / `["friction"]` are overwritten with its cell's values, which the env's
 `world_model(params)` reads in every `step` (reset's kinematics do not depend on them).
 
-A deterministic policy in a noiseless world repeats one episode, so the grid env adds a little
-observation noise by default (`DEFAULT_ENV_OVERRIDES`) and the episodes of a cell differ.
+The env steps the physics the policies trained with (their physics step, integrator, servo ramp
+and solver options, `training_physics`; the env's defaults for policies of another env), the
+other worlds' parameters nominal. A deterministic policy in a noiseless world repeats one
+episode, so the grid env adds a little observation noise by default (`DEFAULT_ENV_OVERRIDES`)
+and the episodes of a cell differ.
 
 `--side real` runs the same grid in the CPU full-task unscrew stage instead (the "real"
 stand-in of `bottlefarm gap`: friction grasps that can slip, Z force control, realism
