@@ -41,7 +41,8 @@ def _card(device: str) -> str:
 def _host(card_suffix: str) -> str:
     """'h100b' -> ', host b': a letter after the card's name marks a second host of that card
     (its host CPU compiles the programs, so cold compiles differ between hosts)."""
-    return f", host {card_suffix[-1]}" if card_suffix[-1].isalpha() and card_suffix[-2].isdigit() else ""
+    marked = len(card_suffix) > 1 and card_suffix[-1].isalpha() and card_suffix[-2].isdigit()
+    return f", host {card_suffix[-1]}" if marked else ""
 
 
 def _num(v, fmt: str, unit: str = "") -> str:
