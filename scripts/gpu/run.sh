@@ -36,6 +36,9 @@
 #                         of the update's pieces
 #   profile_env           profile_chunk's env step and its parts only (PROFILE_PIECES=env)
 #   profile_ik            profile_chunk's env step and its Eq. 2 and IK only (PROFILE_PIECES=command)
+#   startup_timeline      scripts/gpu/startup_timeline.py configs/paper.yaml, cold: the farm's start-up
+#                         steps as they overlap, as the farm orders them and with the init started
+#                         after the collect trace (STARTUP_ORDER=after_trace), one fresh process each
 #   study_paper           the DR study trained with every result written (bench farm --results-out),
 #                         cold, no SB3; its metrics, config, status and checkpoints packed into
 #                         $OUT/study_paper_CARD.tgz (the data of Fig. 10 and of `compare`)
@@ -46,7 +49,7 @@ set -o pipefail
 cd "$(dirname "$0")/../.." || exit 1
 ALL="env env_ls2 env_integrator farm_paper farm_paper_repeat farm_paper_warm farm_kinematic farm_no_dr
 farm_paper_stepped farm_no_dr_stepped farm_paper_autotune0
-farm_paper_par16 farm_paper_cmdbuf compile_flags profile_chunk profile_env profile_ik study_paper study_nominal study_full_dr"
+farm_paper_par16 farm_paper_cmdbuf compile_flags profile_chunk profile_env profile_ik startup_timeline study_paper study_nominal study_full_dr"
 [ $# -eq 0 ] && { sed -n '2,/^set -o/p' "$0" | sed '$d'; exit 2; }
 [ "$1" = all ] && set -- $ALL
 for row in "$@"; do
@@ -159,6 +162,12 @@ for row in "$@"; do
       case $row in profile_env) pieces=env;; profile_ik) pieces=command;; *) pieces=all;; esac
       PROFILE_PIECES=$pieces timeout "$(limit "$row" 300)" python3 scripts/gpu/profile_chunk.py configs/paper.yaml \
         "$OUT/${row}_$CARD.json" "${SETS[@]}" 2>&1 | nowarp ;;
+    startup_timeline)
+      for order in farm after_trace; do
+        cold "startup_timeline_$order"
+        STARTUP_ORDER=$order timeout "$(limit startup_timeline 150)" python3 scripts/gpu/startup_timeline.py \
+          configs/paper.yaml "$OUT/startup_timeline_${order}_$CARD.json" "${SETS[@]}" 2>&1 | nowarp || break
+      done ;;
     study_paper) study study_paper "$(limit study_paper 240)" paper ;;
     study_nominal) study study_nominal "$(limit study_nominal 240)" paper_nominal ;;
     study_full_dr) study study_full_dr "$(limit study_full_dr 240)" paper_full_dr ;;
