@@ -220,7 +220,7 @@ class UnscrewSim:
             n, ctrl_cmd = self.cfg.n_substeps, self.data.ctrl.copy()
             for k in range(n):
                 if self.cfg.ctrl_ramp:  # TaskConfig.ctrl_ramp
-                    self.data.ctrl[:] = ctrl_prev + (k + 1) / n * (ctrl_cmd - ctrl_prev)
+                    self.data.ctrl[:] = T.ramp(ctrl_prev, ctrl_cmd, k, n)
                 mujoco.mj_step(self.model, self.data)
             if self.has_thread and self.data.qpos[self.ids.cap_hinge_qpos] >= self.cfg.release_angle_rad:
                 self.data.eq_active[self.ids.thread_eq] = 0

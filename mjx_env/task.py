@@ -107,6 +107,13 @@ def orientation_error(R_target, R, xp=np):
     return v * xp.where(s > 1e-9, angle / xp.maximum(s, 1e-9), 1.0)
 
 
+def ramp(start, target, k, n):
+    """The servo target of substep `k` (0-based) of `n` ramping from `start` to `target`: (k + 1) / n
+    of the way, so the last substep holds `target` (`TaskConfig.ctrl_ramp`; the full task's unscrew
+    stage ramps the same way). numpy and jax arrays alike."""
+    return start + (k + 1) / n * (target - start)
+
+
 def dls_step(J, err, damping, xp=np):
     """Damped least squares: dq = J^T (J J^T + lambda^2 I)^-1 err; J `[6, n]`, err `[6]`.
 

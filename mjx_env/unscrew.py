@@ -244,8 +244,8 @@ class UnscrewEnv(Env):
         what `mj_step` writes (it reads sensors before integrating; equal within 1e-5, tested).
         Without the thread `sensordata` is not kept up to date. `batched`: `params` and `d` have
         a leading world axis, and the loop runs around `jax.vmap(mjx.step)` (see `step_batch`).
-        With `TaskConfig.ctrl_ramp`, substep k of n steps `ctrl_prev + (k + 1) / n * (d.ctrl -
-        ctrl_prev)` (`ctrl_prev`: the previous command, required then)."""
+        With `TaskConfig.ctrl_ramp`, substep k of n steps `task.ramp(ctrl_prev, d.ctrl, k, n)`
+        (`ctrl_prev`: the previous command, required then)."""
 
         def physics(p, dd):
             m = self.world_model(p)
@@ -265,7 +265,7 @@ class UnscrewEnv(Env):
         def substep(k, carry):
             dd, _ = carry
             if self.cfg.ctrl_ramp:
-                dd = dd.replace(ctrl=ctrl_prev + (k + 1) / n * (ctrl_cmd - ctrl_prev))
+                dd = dd.replace(ctrl=T.ramp(ctrl_prev, ctrl_cmd, k, n))
             return physics(params, dd), dd.qvel
 
         d, qvel = jax.lax.fori_loop(0, n, substep, (d, d.qvel))

@@ -308,7 +308,7 @@ class UnscrewController:
         target = self.data.ctrl.copy()
         for k in range(n):
             if ctrl_from is not None and k < n_ramp:
-                self.data.ctrl[:] = ctrl_from + (k + 1) / n_ramp * (target - ctrl_from)
+                self.data.ctrl[:] = T.ramp(ctrl_from, target, k, n_ramp)
             mujoco.mj_step(self.model, self.data)
         if self.data.eq_active[self.ids.thread_eq] and self.cap_angle_rad() >= self.cfg.task.release_angle_rad:
             self.data.eq_active[self.ids.thread_eq] = 0  # the cap has left the thread
